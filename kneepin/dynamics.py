@@ -1,0 +1,98 @@
+"""Intersegmental force and moment at the knee centre from Pinocchio's RNEA.
+
+``F^e`` and ``T^e`` are the force and the moment (about the knee centre) that the femur must
+apply to the tibia+foot, through the joint, to produce the motion (q, v, a) under gravity and
+the external loads; expressed in the tibia frame. The muscles and the joint reaction carry
+them (MISSION.md equations (a), (b)). The generalized torques ``tau`` are their projections
+on the three joint axes: ``tau_k = axis_k . T^e``; positive ``tau[0]`` is a flexing moment.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+
+from kneepin.model import KneeModel, check_vector
+
+
+@dataclass(frozen=True)
+class ExternalLoad:
+    """A load applied to the tibia+foot: a force at a point plus an optional free moment.
+
+    A dynamometer pad is a force at the pad centre; a load cell is a force and a moment at its
+    origin. All in the tibia frame (origin: knee centre; x anterior, y superior, z lateral).
+
+    Attributes:
+        force_n: force applied to the tibia [N], shape (3,).
+        point_m: where it acts, relative to the knee centre [m], shape (3,).
+        moment_nm: free moment applied to the tibia [N m], shape (3,).
+    """
+
+    force_n: np.ndarray
+    point_m: np.ndarray
+    moment_nm: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "force_n", check_vector(self.force_n, "load force_n"))
+        object.__setattr__(self, "point_m", check_vector(self.point_m, "load point_m"))
+        object.__setattr__(self, "moment_nm", check_vector(self.moment_nm, "load moment_nm"))
+
+    def moment_about_knee_centre(self) -> np.ndarray:
+        """Moment of the load about the knee centre [N m], tibia frame."""
+        return np.cross(self.point_m, self.force_n) + self.moment_nm
+
+
+@dataclass(frozen=True)
+class KneeWrench:
+    """Result of inverse dynamics at one sample.
+
+    Attributes:
+        force_in_tibia_n: F^e [N], shape (3,).
+        moment_in_tibia_nm: T^e about the knee centre [N m], shape (3,).
+        tau_nm: generalized torques of the flexion, varus, rotation joints [N m], shape (3,).
+    """
+
+    force_in_tibia_n: np.ndarray
+    moment_in_tibia_nm: np.ndarray
+    tau_nm: np.ndarray
+
+
+def knee_wrench(knee: KneeModel, q: np.ndarray, v: np.ndarray | None = None,
+                a: np.ndarray | None = None, loads: Sequence[ExternalLoad] = ()) -> KneeWrench:
+    """Inverse dynamics of the tibia+foot.
+
+    Args:
+        knee: the knee model (its posture sets the hip and gravity).
+        q: [flexion, varus, rotation] [rad], shape (3,).
+        v: joint velocities [rad/s], shape (3,) (default zero).
+        a: joint accelerations [rad/s^2], shape (3,) (default zero).
+        loads: external loads on the tibia.
+
+    Returns:
+        The intersegmental wrench at the knee centre and the generalized torques.
+
+    Raises:
+        InputError: an array of the wrong shape or not finite.
+        JointLimitError: q outside the joint limits.
+    """
+    q = knee.check_q(q)
+    v = np.zeros(3) if v is None else check_vector(v, "v")
+    a = np.zeros(3) if a is None else check_vector(a, "a")
+    tibia_joint = knee.joint_ids[2]
+    fext = [pin.Force.Zero() for _ in range(knee.model.njoints)]
+    for load in loads:
+        # The tibia joint frame is the tibia frame: origin at the knee centre.
+        fext[tibia_joint] += pin.Force(load.force_n, load.moment_about_knee_centre())
+    tau = pin.rnea(knee.model, knee.data, q, v, a, fext).copy()
+    transmitted = knee.data.f[tibia_joint]
+    return KneeWrench(force_in_tibia_n=transmitted.linear.copy(),
+                      moment_in_tibia_nm=transmitted.angular.copy(), tau_nm=tau)
+
+
+def gravity_in_tibia(knee: KneeModel, q: np.ndarray) -> np.ndarray:
+    """Gravity acceleration expressed in the tibia frame at q [m/s^2], shape (3,)."""
+    rotation = knee.tibia_placement(knee.check_q(q)).rotation
+    return rotation.T @ knee.model.gravity.linear

@@ -1,0 +1,256 @@
+"""Load the knee URDF into Pinocchio, lock the hip at the exercise's posture, check configurations.
+
+Conventions (right knee; the frames of Gait2392: x anterior, y superior, z lateral):
+
+* ``q = [flexion, varus, internal_rotation]`` [rad], a joint coordinate system in that order,
+  all three axes through the knee centre. Positive flexion bends the knee (the ankle moves
+  posteriorly; rotation about -z); positive varus turns the distal tibia medially (about the
+  floating antero-posterior axis); positive internal rotation turns the tibial tuberosity
+  medially (about the tibial long axis, +y).
+* The tibia frame has its origin at the knee centre and the axes of the tibia: x anterior,
+  y superior (along the tibial long axis), z lateral. It is the frame of the last knee joint.
+* The pelvis is the fixed root; the femur is fixed too once the hip is locked. Gravity is given
+  in the pelvis frame by the posture.
+"""
+
+from __future__ import annotations
+
+import importlib.resources
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from kneepin.exceptions import InputError, JointLimitError, ModelFileError, UnknownName
+
+URDF_NAME = "knee_r.urdf"
+KNEE_JOINTS = ("knee_flexion", "knee_varus", "knee_rotation")
+HIP_JOINTS = ("hip_flexion", "hip_adduction", "hip_rotation")
+COORDINATE_NAMES = ("flexion", "varus", "rotation")
+TIBIA_FRAME = "tibia"
+BODY_MASS_KG = 80.0  # the subject the model's inertia was built for (urdf/README.md)
+STANDARD_GRAVITY = 9.80665  # [m/s^2]
+
+
+@dataclass(frozen=True)
+class Posture:
+    """Hip posture and gravity of an exercise.
+
+    Attributes:
+        name: label of the posture.
+        hip_flexion_rad: hip flexion the hip is locked at [rad] (positive: thigh forward).
+        hip_adduction_rad: hip adduction [rad].
+        hip_rotation_rad: hip internal rotation [rad].
+        gravity_in_pelvis: gravity acceleration in the pelvis frame [m/s^2], shape (3,).
+    """
+
+    name: str
+    hip_flexion_rad: float
+    hip_adduction_rad: float = 0.0
+    hip_rotation_rad: float = 0.0
+    gravity_in_pelvis: tuple[float, float, float] = (0.0, -STANDARD_GRAVITY, 0.0)
+
+    def __post_init__(self) -> None:
+        values = [self.hip_flexion_rad, self.hip_adduction_rad, self.hip_rotation_rad,
+                  *self.gravity_in_pelvis]
+        if len(self.gravity_in_pelvis) != 3 or not np.all(np.isfinite(values)):
+            raise InputError(f"posture '{self.name}': hip angles and the 3 gravity components "
+                             f"must be finite numbers, got {values}")
+
+
+POSTURES = {
+    # Seated on a dynamometer: trunk upright, hip flexed 90 deg, thigh horizontal.
+    "seated": Posture("seated", hip_flexion_rad=np.pi / 2),
+    # Supine: lying on the back, hip extended; gravity points posteriorly in the pelvis.
+    "supine": Posture("supine", 0.0, gravity_in_pelvis=(-STANDARD_GRAVITY, 0.0, 0.0)),
+    # Standing upright, hip extended.
+    "standing": Posture("standing", 0.0),
+}
+
+
+def data_dir() -> Path:
+    """The folder with the URDF, meshes and muscle tables.
+
+    Looks in the installed package (``kneepin/urdf``, from a wheel) and then in the source
+    tree (``urdf/`` beside the package, for an editable install or a clone).
+
+    Raises:
+        ModelFileError: neither place has the URDF; the message lists where it looked.
+    """
+    candidates = [
+        Path(str(importlib.resources.files("kneepin"))) / "urdf",
+        Path(__file__).resolve().parents[1] / "urdf",
+    ]
+    for folder in candidates:
+        if (folder / URDF_NAME).is_file():
+            return folder
+    raise ModelFileError(
+        f"kneepin's model data ({URDF_NAME}) was not found; looked in: "
+        + ", ".join(str(c) for c in candidates)
+    )
+
+
+def resolve_posture(posture: str | Posture) -> Posture:
+    """A :class:`Posture` from a preset name or itself."""
+    if isinstance(posture, Posture):
+        return posture
+    if posture not in POSTURES:
+        raise UnknownName("posture", str(posture), list(POSTURES))
+    return POSTURES[posture]
+
+
+def _check_meshes(urdf_path: Path) -> list[Path]:
+    """Parse the URDF with yourdfpy; every visual mesh must exist beside it."""
+    import yourdfpy
+
+    try:
+        urdf = yourdfpy.URDF.load(str(urdf_path), build_scene_graph=False, load_meshes=False)
+    except Exception as err:  # yourdfpy raises lxml and its own errors
+        raise ModelFileError(f"cannot parse URDF {urdf_path}: {err}") from err
+    meshes = []
+    for link in urdf.robot.links:
+        for visual in link.visuals:
+            mesh = visual.geometry.mesh if visual.geometry is not None else None
+            if mesh is None:
+                continue
+            path = urdf_path.parent / mesh.filename.removeprefix("package://")
+            if not path.is_file():
+                raise ModelFileError(
+                    f"mesh '{mesh.filename}' of link '{link.name}' not found at {path}")
+            meshes.append(path)
+    return meshes
+
+
+@dataclass
+class KneeModel:
+    """The knee with the hip locked: Pinocchio model (nq = 3) and visual geometry.
+
+    Attributes:
+        model: reduced Pinocchio model; q = [flexion, varus, rotation] [rad].
+        data: its data (a workspace; not thread-safe).
+        visual_model: bone meshes.
+        posture: the locked hip posture and gravity.
+        urdf_path: the URDF it was read from.
+        body_mass_kg: the subject's body mass, for BW normalization [kg].
+    """
+
+    model: pin.Model
+    data: pin.Data
+    visual_model: pin.GeometryModel
+    posture: Posture
+    urdf_path: Path
+    body_mass_kg: float = BODY_MASS_KG
+    joint_ids: tuple[int, int, int] = field(init=False)
+    tibia_frame_id: int = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.joint_ids = tuple(self.model.getJointId(n) for n in KNEE_JOINTS)
+        self.tibia_frame_id = self.model.getFrameId(TIBIA_FRAME)
+
+    @property
+    def body_weight_n(self) -> float:
+        """Body weight [N]."""
+        return self.body_mass_kg * STANDARD_GRAVITY
+
+    @property
+    def lower_limits(self) -> np.ndarray:
+        """Lower joint limits [rad], shape (3,)."""
+        return self.model.lowerPositionLimit.copy()
+
+    @property
+    def upper_limits(self) -> np.ndarray:
+        """Upper joint limits [rad], shape (3,)."""
+        return self.model.upperPositionLimit.copy()
+
+    @property
+    def frame_names(self) -> list[str]:
+        """Names of the URDF links (Pinocchio BODY frames): the frames a table may name."""
+        return [f.name for f in self.model.frames if f.type == pin.FrameType.BODY]
+
+    @property
+    def shank_mass_kg(self) -> float:
+        """Mass of the tibia with the foot [kg]."""
+        return float(self.model.inertias[self.joint_ids[2]].mass)
+
+    def check_q(self, q: np.ndarray, name: str = "q") -> np.ndarray:
+        """Validate a knee configuration: shape (3,), finite, within the joint limits.
+
+        Returns:
+            q as a float array, shape (3,).
+
+        Raises:
+            InputError: wrong shape or a non-finite value.
+            JointLimitError: an angle outside its limits (the message gives them in degrees).
+        """
+        q = check_vector(q, name)
+        lo, hi = self.model.lowerPositionLimit, self.model.upperPositionLimit
+        for k, coordinate in enumerate(COORDINATE_NAMES):
+            if not lo[k] - 1e-9 <= q[k] <= hi[k] + 1e-9:
+                raise JointLimitError(
+                    f"{name}[{k}] ({coordinate}) = {np.rad2deg(q[k]):.2f} deg is outside the "
+                    f"joint limits [{np.rad2deg(lo[k]):.1f}, {np.rad2deg(hi[k]):.1f}] deg")
+        return q
+
+    def tibia_placement(self, q: np.ndarray) -> pin.SE3:
+        """Placement of the tibia frame in the pelvis (world) frame at q (all frames updated)."""
+        pin.framesForwardKinematics(self.model, self.data, q)
+        return self.data.oMf[self.tibia_frame_id]
+
+
+def check_vector(x: np.ndarray, name: str, size: int = 3) -> np.ndarray:
+    """A finite float vector of the given size, or a typed error naming it."""
+    arr = np.asarray(x, dtype=float)
+    if arr.shape != (size,):
+        raise InputError(f"{name} must have shape ({size},), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise InputError(f"{name} must be finite, got {arr.tolist()}")
+    return arr
+
+
+def load_knee_model(posture: str | Posture = "seated", urdf_path: str | Path | None = None,
+                    body_mass_kg: float = BODY_MASS_KG) -> KneeModel:
+    """Load the knee URDF and lock the hip at the posture.
+
+    Args:
+        posture: a preset name (``seated``, ``supine``, ``standing``) or a :class:`Posture`.
+        urdf_path: a URDF to use instead of the shipped one (same joint and frame names).
+        body_mass_kg: body mass for BW normalization [kg].
+
+    Returns:
+        The knee model with q = [flexion, varus, rotation].
+
+    Raises:
+        ModelFileError: the URDF cannot be read, lacks a joint or a mesh is missing.
+        UnknownName: unknown posture name.
+    """
+    posture = resolve_posture(posture)
+    urdf_path = Path(urdf_path) if urdf_path is not None else data_dir() / URDF_NAME
+    if not urdf_path.is_file():
+        raise ModelFileError(f"URDF not found: {urdf_path}")
+    _check_meshes(urdf_path)
+    try:
+        full = pin.buildModelFromUrdf(str(urdf_path))
+        visual = pin.buildGeomFromUrdf(full, str(urdf_path), pin.GeometryType.VISUAL,
+                                       package_dirs=[str(urdf_path.parent)])
+    except (RuntimeError, ValueError) as err:
+        raise ModelFileError(f"Pinocchio cannot load {urdf_path}: {err}") from err
+    names = list(full.names)
+    missing = [j for j in HIP_JOINTS + KNEE_JOINTS if j not in names]
+    if missing or not full.existFrame(TIBIA_FRAME):
+        raise ModelFileError(f"URDF {urdf_path} must have the joints "
+                             f"{', '.join(HIP_JOINTS + KNEE_JOINTS)} and a link '{TIBIA_FRAME}'; "
+                             f"missing: {', '.join(missing) or TIBIA_FRAME}; it has joints: "
+                             f"{', '.join(names[1:])}")
+    q_hip = pin.neutral(full)
+    for joint, angle in zip(HIP_JOINTS, (posture.hip_flexion_rad, posture.hip_adduction_rad,
+                                         posture.hip_rotation_rad)):
+        q_hip[full.joints[full.getJointId(joint)].idx_q] = angle
+    locked = [full.getJointId(j) for j in HIP_JOINTS]
+    reduced, (reduced_visual,) = pin.buildReducedModel(full, [visual], locked, q_hip)
+    reduced.gravity = pin.Motion(np.asarray(posture.gravity_in_pelvis, float), np.zeros(3))
+    if tuple(reduced.names[1:]) != KNEE_JOINTS:
+        raise ModelFileError(f"after locking the hip, the joints must be {KNEE_JOINTS} in that "
+                             f"order; got {tuple(reduced.names[1:])}")
+    return KneeModel(reduced, reduced.createData(), reduced_visual, posture, urdf_path,
+                     body_mass_kg)

@@ -1,0 +1,28 @@
+"""Shared fixtures: the shipped knee model and its muscles (loaded once per session)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from kneepin.model import KneeModel, load_knee_model
+from kneepin.muscles import MuscleSet
+
+DATA = Path(__file__).parent / "data"
+
+
+@pytest.fixture(scope="session")
+def knee() -> KneeModel:
+    return load_knee_model("seated")
+
+
+@pytest.fixture(scope="session")
+def muscles(knee: KneeModel) -> MuscleSet:
+    return MuscleSet(knee)
+
+
+@pytest.fixture(scope="session")
+def muscles_hip_extended() -> MuscleSet:
+    """Hip at 0 deg, as the Gait2392 reference tables were computed."""
+    return MuscleSet(load_knee_model("standing"))

@@ -1,0 +1,93 @@
+"""The URDF, its packaging and configuration checks."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from kneepin.exceptions import InputError, JointLimitError, ModelFileError, UnknownName
+from kneepin.model import KNEE_JOINTS, data_dir, load_knee_model
+
+
+def test_reduced_model_has_the_three_knee_rotations(knee):
+    assert knee.model.nq == 3
+    assert tuple(knee.model.names[1:]) == KNEE_JOINTS
+    np.testing.assert_allclose(np.rad2deg(knee.lower_limits), [-10, -15, -40])
+    np.testing.assert_allclose(np.rad2deg(knee.upper_limits), [120, 15, 40])
+
+
+def test_all_knee_axes_pass_through_the_knee_centre(knee):
+    q = np.deg2rad([50.0, 7.0, -12.0])
+    jac = pin.computeFrameJacobian(knee.model, knee.data, q, knee.tibia_frame_id,
+                                   pin.LOCAL_WORLD_ALIGNED)
+    np.testing.assert_allclose(jac[:3], 0.0, atol=1e-14)  # the centre does not move
+    # axes: flexion about the femur's -z, varus about a floating axis normal to flexion
+    # and to the tibial long axis, rotation about the tibial y
+    axes = jac[3:].T
+    tibia_y = knee.tibia_placement(q).rotation[:, 1]
+    np.testing.assert_allclose(axes[1] @ axes[0], 0.0, atol=1e-12)
+    np.testing.assert_allclose(axes[1] @ tibia_y, 0.0, atol=1e-12)
+    np.testing.assert_allclose(axes[2], tibia_y, atol=1e-12)
+
+
+def test_shank_and_foot_inertia_for_an_80_kg_subject(knee):
+    # de Leva 1996: shank 4.33 % + foot 1.37 % of 80 kg
+    assert knee.shank_mass_kg == pytest.approx(0.0570 * 80.0, rel=1e-9)
+    com = knee.model.inertias[knee.joint_ids[2]].lever
+    assert -0.25 < com[1] < -0.22  # a little below mid-shank (the foot pulls it distally)
+
+
+def test_seated_posture_thigh_horizontal_leg_hanging_at_90_deg(knee):
+    tibia = knee.tibia_placement(np.deg2rad([90.0, 0.0, 0.0]))
+    np.testing.assert_allclose(tibia.rotation, np.eye(3), atol=1e-12)  # tibia y is up
+    tibia = knee.tibia_placement(np.zeros(3))
+    np.testing.assert_allclose(tibia.rotation[:, 1], [-1.0, 0.0, 0.0], atol=1e-12)
+
+
+def test_data_dir_has_urdf_and_meshes():
+    folder = data_dir()
+    assert (folder / "knee_r.urdf").is_file()
+    assert len(list((folder / "meshes").glob("*.stl"))) == 3
+
+
+def test_visual_model_has_the_three_bones(knee):
+    names = sorted(Path(g.meshPath).name for g in knee.visual_model.geometryObjects)
+    assert names == ["gait2392_femur_r.stl", "gait2392_fibula_r.stl", "gait2392_tibia_r.stl"]
+
+
+@pytest.mark.parametrize(("q", "error", "message"), [
+    (np.zeros(2), InputError, r"q must have shape \(3,\), got \(2,\)"),
+    ([0.1, np.nan, 0.0], InputError, r"q must be finite, got \[0.1, nan, 0.0\]"),
+    (np.deg2rad([130.0, 0, 0]), JointLimitError,
+     r"q\[0\] \(flexion\) = 130.00 deg is outside the joint limits \[-10.0, 120.0\] deg"),
+    (np.deg2rad([10.0, 20.0, 0]), JointLimitError,
+     r"q\[1\] \(varus\) = 20.00 deg is outside the joint limits \[-15.0, 15.0\] deg"),
+])
+def test_bad_configurations(knee, q, error, message):
+    with pytest.raises(error, match=message):
+        knee.check_q(q)
+
+
+def test_unknown_posture():
+    with pytest.raises(UnknownName, match="unknown posture 'lying'; valid postures are: "
+                                          "seated, supine, standing"):
+        load_knee_model("lying")
+
+
+def test_missing_mesh_is_named(tmp_path):
+    shutil.copy(data_dir() / "knee_r.urdf", tmp_path / "knee_r.urdf")
+    with pytest.raises(ModelFileError, match=r"mesh 'meshes/gait2392_femur_r.stl' of link "
+                                             r"'femur' not found at .*gait2392_femur_r.stl"):
+        load_knee_model(urdf_path=tmp_path / "knee_r.urdf")
+
+
+def test_malformed_urdf(tmp_path):
+    bad = tmp_path / "bad.urdf"
+    bad.write_text("<robot name='x'><link name='a'></robot>")
+    with pytest.raises(ModelFileError, match=r"Pinocchio cannot load .*bad.urdf: "
+                                             r".*not contain a valid URDF"):
+        load_knee_model(urdf_path=bad)
