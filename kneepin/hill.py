@@ -13,6 +13,16 @@ constants and corrections of OpenSim's ``DeGrooteFregly2016Muscle`` (opensim-cor
   l = 1 + e0 = 1.6, so it is non-negative over the curve's domain [0.2, 1.8] (the supplement's
   version is 0 at l = 1 and negative below it).
 
+Gait2392's parameters (l_opt, l_ts) were tuned with the wider curves of Thelen (2003),
+"Adjustment of muscle mechanics model parameters to simulate dynamic contractions in older
+adults", J Biomech Eng 125:70-77 (its model file uses Thelen2003Muscle): active
+f_l = exp(-(l - 1)^2 / gamma), gamma = 0.45; passive f_pe = (exp(kPE (l - 1)/e0) - 1) /
+(exp(kPE) - 1), kPE = 4, e0 = 0.6. With De Groote's narrower active curve the Gait2392 vasti
+(fibres at 0.53 l_opt with the knee straight) keep 6 % of their strength instead of 61 %, so
+:func:`force_capacity` uses Thelen's force-length curves by default (``curves="thelen2003"``)
+and De Groote's on request (``curves="degroote2016"``). Force-velocity is De Groote's in both:
+Thelen's depends on activation, which would make the force nonlinear in activation.
+
 The tendon is rigid and the fibre has constant thickness, as in the paper's rigid-tendon
 formulation, so the tendon force is ``F = activation * active_n + passive_n``.
 """
@@ -123,6 +133,27 @@ def force_velocity(normalized_fiber_velocity: ArrayLike) -> np.ndarray:
     return np.asarray(_D1 * np.log(w + np.sqrt(w**2 + 1.0)) + _D4)
 
 
+_THELEN_GAMMA = 0.45
+
+
+def thelen_active_force_length(normalized_fiber_length: ArrayLike) -> np.ndarray:
+    """Thelen (2003) active force-length multiplier exp(-(l - 1)^2 / 0.45); 1 at l = 1."""
+    x = np.asarray(normalized_fiber_length, dtype=float)
+    return np.asarray(np.exp(-((x - 1.0) ** 2) / _THELEN_GAMMA))
+
+
+def thelen_passive_force_length(normalized_fiber_length: ArrayLike) -> np.ndarray:
+    """Thelen (2003) passive force-length multiplier; 0 at l = 1, 1 at l = 1.6."""
+    x = np.asarray(normalized_fiber_length, dtype=float)
+    return np.asarray((np.exp(_KPE * (x - 1.0) / _E0) - 1.0) / (math.exp(_KPE) - 1.0))
+
+
+CURVE_SETS = {
+    "thelen2003": (thelen_active_force_length, thelen_passive_force_length),
+    "degroote2016": (active_force_length, passive_force_length),
+}
+
+
 @dataclass(frozen=True)
 class FiberState:
     """Fibre kinematics of a rigid-tendon musculotendon unit; arrays of the broadcast shape.
@@ -227,7 +258,10 @@ class ForceCapacity:
 
 
 def force_capacity(
-    params: HillParameters, mtu_length_m: ArrayLike, mtu_lengthening_speed_m_per_s: ArrayLike
+    params: HillParameters,
+    mtu_length_m: ArrayLike,
+    mtu_lengthening_speed_m_per_s: ArrayLike,
+    curves: str = "thelen2003",
 ) -> ForceCapacity:
     """Active and passive tendon force of a rigid-tendon musculotendon unit.
 
@@ -238,6 +272,7 @@ def force_capacity(
         params: Musculotendon parameters.
         mtu_length_m: Musculotendon length L_mtu [m], scalar or shape (n,).
         mtu_lengthening_speed_m_per_s: dL_mtu/dt [m/s], scalar or shape (n,).
+        curves: force-length curve set, "thelen2003" (default) or "degroote2016".
 
     Returns:
         The force capacity, arrays of the broadcast shape of the two inputs [N].
@@ -245,11 +280,14 @@ def force_capacity(
     Raises:
         InputError: As :func:`fiber_state`.
     """
+    if curves not in CURVE_SETS:
+        raise InputError(f"unknown curves '{curves}'; valid: {', '.join(CURVE_SETS)}")
+    active_fl, passive_fl = CURVE_SETS[curves]
     state = fiber_state(params, mtu_length_m, mtu_lengthening_speed_m_per_s)
     f0_along_tendon_n = params.max_isometric_force_n * np.cos(state.pennation_rad)
     f_v = np.maximum(force_velocity(state.normalized_velocity), 0.0)
-    f_pe = np.maximum(passive_force_length(state.normalized_length), 0.0)
+    f_pe = np.maximum(passive_fl(state.normalized_length), 0.0)
     return ForceCapacity(
-        active_n=np.asarray(f0_along_tendon_n * active_force_length(state.normalized_length) * f_v),
+        active_n=np.asarray(f0_along_tendon_n * active_fl(state.normalized_length) * f_v),
         passive_n=np.asarray(f0_along_tendon_n * f_pe),
     )

@@ -60,8 +60,11 @@ class Posture:
 
 
 POSTURES = {
-    # Seated on a dynamometer: trunk upright, hip flexed 90 deg, thigh horizontal.
-    "seated": Posture("seated", hip_flexion_rad=np.pi / 2),
+    # Seated on a dynamometer with the backrest reclined: hip flexed 45 deg, gravity along the
+    # pelvis' -y. Why not 90 deg: the generic Gait2392 hamstrings (rigid tendon) then pass
+    # 1.6 l_opt with the knee straight and their passive tension alone exceeds 80 N m of
+    # flexion moment; at 45 deg it is about 12 N m (urdf/README.md).
+    "seated": Posture("seated", hip_flexion_rad=np.pi / 4),
     # Supine: lying on the back, hip extended; gravity points posteriorly in the pelvis.
     "supine": Posture("supine", 0.0, gravity_in_pelvis=(-STANDARD_GRAVITY, 0.0, 0.0)),
     # Standing upright, hip extended.

@@ -262,7 +262,9 @@ def test_fiber_state_rejects_bad_inputs(
 def test_force_capacity_vastus_lateralis_at_optimal_length(
     vastus_lateralis: HillParameters,
 ) -> None:
-    capacity = force_capacity(vastus_lateralis, L_TS + L_OPT * math.cos(ALPHA_OPT), 0.0)
+    capacity = force_capacity(
+        vastus_lateralis, L_TS + L_OPT * math.cos(ALPHA_OPT), 0.0, curves="degroote2016"
+    )
     assert isinstance(capacity, ForceCapacity)
     # 1871 N * cos(5 deg) * f_l(1) * f_v(0), with f_l(1) = f_v(0) = 1.
     assert float(capacity.active_n) == pytest.approx(1863.8802805535875, rel=1e-12)
@@ -271,7 +273,7 @@ def test_force_capacity_vastus_lateralis_at_optimal_length(
 
 
 def test_force_capacity_passive_at_strain_e0(vastus_lateralis: HillParameters) -> None:
-    capacity = force_capacity(vastus_lateralis, _mtu_length_at(1.6), 0.0)
+    capacity = force_capacity(vastus_lateralis, _mtu_length_at(1.6), 0.0, curves="degroote2016")
     cos_pennation = math.sqrt((1.6 * L_OPT) ** 2 - (L_OPT * math.sin(ALPHA_OPT)) ** 2) / (
         1.6 * L_OPT
     )
@@ -284,7 +286,7 @@ def test_force_capacity_velocity_dependence_and_clipping(
     length = L_TS + L_OPT * math.cos(ALPHA_OPT)
     # MTU speeds giving normalized fibre velocities -2, -1, 0 and 1 (v_fibre = cos(a) v_mtu).
     speeds = np.array([-2.0, -1.0, 0.0, 1.0]) * V_MAX * L_OPT / math.cos(ALPHA_OPT)
-    capacity = force_capacity(vastus_lateralis, length, speeds)
+    capacity = force_capacity(vastus_lateralis, length, speeds, curves="degroote2016")
     assert capacity.active_n.shape == (4,)
     isometric = F0 * math.cos(ALPHA_OPT)
     np.testing.assert_allclose(
@@ -297,7 +299,31 @@ def test_force_capacity_velocity_dependence_and_clipping(
 def test_force_capacity_clips_passive_below_minimum_length(
     vastus_lateralis: HillParameters,
 ) -> None:
-    capacity = force_capacity(vastus_lateralis, _mtu_length_at(0.15), 0.0)
+    capacity = force_capacity(vastus_lateralis, _mtu_length_at(0.15), 0.0, curves="degroote2016")
     assert float(passive_force_length(0.15)) < 0.0
     assert float(capacity.passive_n) == 0.0
     assert float(capacity.active_n) > 0.0
+
+
+def test_thelen_curves_hand_values() -> None:
+    from kneepin.hill import thelen_active_force_length, thelen_passive_force_length
+
+    assert float(thelen_active_force_length(1.0)) == 1.0
+    assert float(thelen_active_force_length(0.53)) == pytest.approx(
+        math.exp(-(0.47**2) / 0.45), rel=1e-12
+    )  # 0.612: Gait2392 vasti, knee straight
+    assert float(thelen_passive_force_length(1.0)) == 0.0
+    assert float(thelen_passive_force_length(1.6)) == pytest.approx(1.0, rel=1e-12)
+
+
+def test_default_curves_are_thelen(vastus_lateralis: HillParameters) -> None:
+    short = _mtu_length_at(0.53)
+    default = force_capacity(vastus_lateralis, short, 0.0)
+    degroote = force_capacity(vastus_lateralis, short, 0.0, curves="degroote2016")
+    cos_a = (short - L_TS) / (0.53 * L_OPT)
+    assert float(default.active_n) == pytest.approx(
+        F0 * cos_a * math.exp(-(0.47**2) / 0.45), rel=1e-9
+    )
+    assert float(degroote.active_n) < 0.2 * float(default.active_n)
+    with pytest.raises(InputError, match="unknown curves 'hill'; valid: thelen2003, degroote2016"):
+        force_capacity(vastus_lateralis, short, 0.0, curves="hill")
