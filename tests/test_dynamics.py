@@ -8,7 +8,15 @@ import pytest
 
 from kneepin.dynamics import ExternalLoad, gravity_in_tibia, knee_wrench
 from kneepin.exceptions import InputError
-from kneepin.model import STANDARD_GRAVITY, load_knee_model
+from kneepin.model import STANDARD_GRAVITY, Posture, load_knee_model
+from kneepin.muscles import MuscleSet
+
+
+@pytest.fixture(scope="module")
+def knee():
+    """Thigh horizontal (hip flexed 90 deg): the hand calculations picture a person sitting
+    upright with the shank horizontal at full extension and vertical at 90 deg."""
+    return load_knee_model(Posture("upright seat", hip_flexion_rad=np.pi / 2))
 
 
 def shank(knee):
@@ -105,10 +113,10 @@ def test_moving_knee_against_hand_newton_euler(knee, v, a):
     np.testing.assert_allclose(wrench.tau_nm, tau, atol=1e-9)
 
 
-def test_tau_is_the_projection_of_the_moment_on_the_joint_axes(knee, muscles):
+def test_tau_is_the_projection_of_the_moment_on_the_joint_axes(knee):
     q = np.deg2rad([70.0, -6.0, 15.0])
     wrench = knee_wrench(knee, q, np.ones(3), np.ones(3))
-    axes = muscles.geometry(q).axes_in_tibia
+    axes = MuscleSet(knee).geometry(q).axes_in_tibia
     np.testing.assert_allclose(axes @ wrench.moment_in_tibia_nm, wrench.tau_nm, atol=1e-10)
 
 

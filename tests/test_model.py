@@ -10,7 +10,7 @@ import pinocchio as pin
 import pytest
 
 from kneepin.exceptions import InputError, JointLimitError, ModelFileError, UnknownName
-from kneepin.model import KNEE_JOINTS, data_dir, load_knee_model
+from kneepin.model import KNEE_JOINTS, Posture, data_dir, load_knee_model
 
 
 def test_reduced_model_has_the_three_knee_rotations(knee):
@@ -41,11 +41,16 @@ def test_shank_and_foot_inertia_for_an_80_kg_subject(knee):
     assert -0.25 < com[1] < -0.22  # a little below mid-shank (the foot pulls it distally)
 
 
-def test_seated_posture_thigh_horizontal_leg_hanging_at_90_deg(knee):
-    tibia = knee.tibia_placement(np.deg2rad([90.0, 0.0, 0.0]))
-    np.testing.assert_allclose(tibia.rotation, np.eye(3), atol=1e-12)  # tibia y is up
-    tibia = knee.tibia_placement(np.zeros(3))
+def test_hip_posture_sets_the_thigh(knee):
+    upright = load_knee_model(Posture("upright", hip_flexion_rad=np.pi / 2))
+    tibia = upright.tibia_placement(np.deg2rad([90.0, 0.0, 0.0]))
+    np.testing.assert_allclose(tibia.rotation, np.eye(3), atol=1e-12)  # shank hangs down
+    tibia = upright.tibia_placement(np.zeros(3))
     np.testing.assert_allclose(tibia.rotation[:, 1], [-1.0, 0.0, 0.0], atol=1e-12)
+    # the default seat is reclined: hip at 45 deg, so at 45 deg of knee flexion the shank
+    # is vertical
+    tibia = knee.tibia_placement(np.deg2rad([45.0, 0.0, 0.0]))
+    np.testing.assert_allclose(tibia.rotation, np.eye(3), atol=1e-12)
 
 
 def test_data_dir_has_urdf_and_meshes():
