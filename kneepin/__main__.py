@@ -1,0 +1,3 @@
+from kneepin.cli import main
+
+raise SystemExit(main())

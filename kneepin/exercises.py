@@ -1,0 +1,173 @@
+"""The study's exercises as trial samples: isometric extension, isokinetic flexion/extension.
+
+Isometric (MISSION.md): at 0, 20, ..., 100 deg of flexion, the muscles hold an extension
+moment of 48.0 N m with an internal or an external moment of 2.4 N m, i.e. the load applied to
+the knee is a 48 N m flexion moment with an external or internal 2.4 N m. The numbers are the
+**net** generalized moments the muscles hold: the applied free moment includes the leg's
+weight (seated posture), so the leg's own weight does not change them.
+
+Isokinetic (generated, not measured; :func:`generated_isokinetic_trial`): seated (hip 45 deg),
+extension 100 -> 0 deg then flexion 0 -> 100 deg at 60 deg/s with 0.1 s acceleration and
+deceleration ramps; secondary rotations coupled to flexion from the Rajagopal 2016 knee
+(internal rotation ~11 deg and varus ~3 deg at 90 deg); a dynamometer pad 0.35 m from the
+knee centre on the anterior shin, its force perpendicular to the dynamometer arm (which turns
+about the flexion axis only), so its components in the tibia frame follow from the 3-D
+kinematics. Torque curves: shapes peaking at 55 deg (extension) and 40 deg (flexion) of
+flexion (literature.md: 38-49 deg and 37-46 deg); peak values scaled to the largest the
+model's muscles can hold with every criterion (see :func:`generated_isokinetic_trial`).
+Velocities and accelerations come from the angles by smoothing splines with generalized
+cross-validation (Woltring 1986; :func:`scipy.interpolate.make_smoothing_spline`).
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.interpolate import PchipInterpolator, make_smoothing_spline
+
+from kneepin.allocation import Sample
+from kneepin.dynamics import ExternalLoad, knee_wrench
+from kneepin.exceptions import InputError
+from kneepin.io import TrialData
+from kneepin.model import KneeModel, data_dir
+
+ISOMETRIC_ANGLES_DEG = (0.0, 20.0, 40.0, 60.0, 80.0, 100.0)
+ISOMETRIC_EXTENSION_NM = 48.0
+ISOMETRIC_AXIAL_NM = 2.4
+ISOKINETIC_SPEED_DEG_S = 60.0
+PAD_POINT_IN_ARM_M = np.array([0.03, -0.35, 0.0])  # anterior shin, 0.35 m below the centre
+EXTENSION_PEAK_DEG, FLEXION_PEAK_DEG = 55.0, 40.0
+
+
+@dataclass(frozen=True)
+class IsometricCase:
+    flexion_deg: float
+    moment: str  # "internal" or "external": the axial moment applied to the knee
+
+
+def isometric_samples(knee: KneeModel) -> tuple[list[Sample], list[IsometricCase]]:
+    """The 12 isometric samples (6 angles x internal/external) and their labels."""
+    samples, cases = [], []
+    for angle in ISOMETRIC_ANGLES_DEG:
+        q = np.array([np.deg2rad(angle), 0.0, 0.0])
+        # the applied axial moment is internal or external; the muscles hold its opposite
+        for moment, sign in (("internal", -1.0), ("external", 1.0)):
+            held = np.array([-ISOMETRIC_EXTENSION_NM, 0.0, sign * ISOMETRIC_AXIAL_NM])
+            samples.append(Sample(len(samples), q, np.zeros(3), np.zeros(3),
+                                  (net_moment_load(knee, q, held),)))
+            cases.append(IsometricCase(angle, moment))
+    return samples, cases
+
+
+def net_moment_load(knee: KneeModel, q: np.ndarray, held_tau_nm: np.ndarray) -> ExternalLoad:
+    """The free moment on the tibia that makes the muscles hold exactly held_tau_nm (N m,
+    generalized: flexion, varus, rotation) at rest, the leg's weight included."""
+    import pinocchio as pin
+
+    jac = pin.computeFrameJacobian(knee.model, knee.data, q, knee.tibia_frame_id, pin.LOCAL)
+    axes_in_tibia = jac[3:].T
+    gravity = knee_wrench(knee, q).tau_nm
+    return ExternalLoad(np.zeros(3), np.zeros(3),
+                        moment_nm=np.linalg.solve(axes_in_tibia, gravity - held_tau_nm))
+
+
+def coupled_rotations_rad(flexion_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Varus and internal rotation coupled to flexion, from the Rajagopal 2016 knee [rad]."""
+    path = data_dir() / "source" / "knee_kinematics_rajagopal.csv"
+    with path.open() as f:
+        rows = list(csv.DictReader(line for line in f if not line.startswith("#")))
+    flexion, varus, rotation = [], [], []
+    for r in rows:
+        R = np.array([[float(r[f"R_tibia_{i}{j}"]) for j in range(3)] for i in range(3)])
+        # R = Rz(-flexion) Rx(varus) Ry(rotation), kneepin's joint order
+        flexion.append(float(r["knee_angle_rad"]))
+        varus.append(np.arcsin(np.clip(R[2, 1], -1, 1)))
+        rotation.append(np.arctan2(-R[2, 0], R[2, 2]))
+    return (PchipInterpolator(flexion, varus)(flexion_rad),
+            PchipInterpolator(flexion, rotation)(flexion_rad))
+
+
+def smoothed_derivatives(time_s: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, ...]:
+    """q, v, a from angles by a GCV smoothing spline per coordinate (Woltring's method)."""
+    if len(time_s) < 6:
+        raise InputError(f"a trial needs at least 6 samples to differentiate, got {len(time_s)}")
+    out_q, out_v, out_a = (np.empty_like(q) for _ in range(3))
+    for k in range(q.shape[1]):
+        spline = make_smoothing_spline(time_s, q[:, k])
+        out_q[:, k], out_v[:, k], out_a[:, k] = (spline(time_s), spline(time_s, 1),
+                                                 spline(time_s, 2))
+    return out_q, out_v, out_a
+
+
+def _flexion_profile(rate_hz: float, ramp_s: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+    """Time and flexion [deg]: 100 -> 0 -> 100 deg at 60 deg/s, trapezoidal speed with
+    ``ramp_s`` of acceleration and deceleration at each end of each phase."""
+    speed = ISOKINETIC_SPEED_DEG_S
+    half = 100.0 / speed + ramp_s
+    t = np.arange(0.0, 2 * half + 0.5 / rate_hz, 1.0 / rate_hz)
+    tau = np.where(t < half, t, t - half)
+    velocity = np.where(t < half, -speed, speed) * np.clip(
+        np.minimum(tau, half - tau) / ramp_s, 0.0, 1.0)
+    flexion = 100.0 + np.concatenate(
+        [[0.0], np.cumsum(0.5 * (velocity[1:] + velocity[:-1]) * np.diff(t))])
+    return t, np.clip(flexion, 0.0, 100.0)
+
+
+def torque_shape(flexion_deg: np.ndarray, extending: np.ndarray) -> np.ndarray:
+    """Normalized effort (0..1) vs flexion: a bell peaking at 55 (extension) or 40 deg
+    (flexion), fading to 20 % at the ends of the range."""
+    peak = np.where(extending, EXTENSION_PEAK_DEG, FLEXION_PEAK_DEG)
+    return 0.2 + 0.8 * np.exp(-(((flexion_deg - peak) / 40.0) ** 2))
+
+
+def pad_loads(knee: KneeModel, q: np.ndarray, pad_force_n: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Pad force and point in the tibia frame for a force perpendicular to the dynamometer arm
+    (positive: pushes the shin posteriorly, resisting extension)."""
+    import pinocchio as pin
+
+    forces, points = np.empty((len(q), 3)), np.empty((len(q), 3))
+    flexion_joint = knee.joint_ids[0]
+    for i, qi in enumerate(q):
+        pin.forwardKinematics(knee.model, knee.data, qi)
+        arm = knee.data.oMi[flexion_joint]
+        tibia = knee.data.oMi[knee.joint_ids[2]]
+        point_world = arm.act(PAD_POINT_IN_ARM_M)
+        force_world = arm.rotation @ np.array([-pad_force_n[i], 0.0, 0.0])
+        points[i] = tibia.actInv(point_world)
+        forces[i] = tibia.rotation.T @ force_world
+    return forces, points
+
+
+def generated_isokinetic_trial(knee: KneeModel, extension_peak_nm: float = 120.0,
+                               flexion_peak_nm: float = 60.0, rate_hz: float = 100.0,
+                               noise_deg: float = 0.0, seed: int = 0) -> TrialData:
+    """A generated isokinetic trial (see the module docstring). GENERATED, not measured.
+
+    The pad force is set so that the pad's moment about the flexion axis follows the torque
+    curves (extension phase: the pad resists extension; flexion phase: it resists flexion).
+    """
+    t, flexion_deg = _flexion_profile(rate_hz)
+    extending = t < t[-1] / 2
+    varus, rotation = coupled_rotations_rad(np.deg2rad(flexion_deg))
+    q = np.column_stack([np.deg2rad(flexion_deg), varus, rotation])
+    if noise_deg > 0:
+        q = q + np.deg2rad(noise_deg) * np.random.default_rng(seed).standard_normal(q.shape)
+    torque = torque_shape(flexion_deg, extending) * np.where(extending, extension_peak_nm,
+                                                             -flexion_peak_nm)
+    lever = -PAD_POINT_IN_ARM_M[1]  # a force along the arm's x acts 0.35 m from the axis
+    forces, points = pad_loads(knee, np.clip(q, knee.lower_limits, knee.upper_limits),
+                               torque / lever)
+    return TrialData(time_s=t, q_rad=q, load_force_n=forces, load_point_m=points,
+                     load_moment_nm=np.zeros_like(forces), source="")
+
+
+def trial_samples(knee: KneeModel, trial: TrialData) -> list[Sample]:
+    """Samples with q, v, a from the smoothed angles (as for measured data)."""
+    q, v, a = smoothed_derivatives(trial.time_s, trial.q_rad)
+    q = np.clip(q, knee.lower_limits, knee.upper_limits)
+    return [Sample(float(trial.time_s[i]), q[i], v[i], a[i],
+                   (ExternalLoad(trial.load_force_n[i], trial.load_point_m[i],
+                                 trial.load_moment_nm[i]),))
+            for i in range(trial.n_samples)]

@@ -1,0 +1,45 @@
+"""Exercise inputs: isometric loads and the generated isokinetic trial's kinematics."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from kneepin.dynamics import knee_wrench
+from kneepin.exercises import generated_isokinetic_trial, isometric_samples, smoothed_derivatives
+
+
+def test_isometric_samples_hold_48_nm_and_2_4_nm(knee):
+    samples, cases = isometric_samples(knee)
+    assert len(samples) == 12
+    for sample, case in zip(samples, cases):
+        tau = knee_wrench(knee, sample.q, loads=sample.loads).tau_nm
+        axial = 2.4 if case.moment == "external" else -2.4  # muscles oppose the applied one
+        np.testing.assert_allclose(tau, [-48.0, 0.0, axial], atol=1e-9)
+        assert np.rad2deg(sample.q[0]) == pytest.approx(case.flexion_deg)
+
+
+def test_generated_trial_speed_range_and_coupling(knee):
+    trial = generated_isokinetic_trial(knee)
+    flexion = np.rad2deg(trial.q_rad[:, 0])
+    assert flexion.max() == pytest.approx(100.0, abs=1e-6)
+    assert flexion.min() == pytest.approx(0.0, abs=0.05)  # turnaround between samples
+    _, v, _ = smoothed_derivatives(trial.time_s, trial.q_rad)
+    mid = np.abs(np.rad2deg(v[:, 0]))[(flexion > 20) & (flexion < 80)]
+    np.testing.assert_allclose(mid, 60.0, atol=1.0)  # isokinetic 60 deg/s mid-range
+    # Rajagopal coupling: ~11 deg internal rotation and ~3 deg varus at 100 deg
+    assert 9.0 < np.rad2deg(trial.q_rad[0, 2]) < 13.0
+    assert 2.0 < np.rad2deg(trial.q_rad[0, 1]) < 4.0
+
+
+def test_noisy_angles_still_give_sane_accelerations(knee):
+    clean = generated_isokinetic_trial(knee)
+    noisy = generated_isokinetic_trial(knee, noise_deg=0.2, seed=1)
+    _, _, a_clean = smoothed_derivatives(clean.time_s, clean.q_rad)
+    _, _, a_noisy = smoothed_derivatives(noisy.time_s, noisy.q_rad)
+    raw = np.gradient(np.gradient(noisy.q_rad[:, 0], noisy.time_s), noisy.time_s)
+    err_smoothed = np.sqrt(np.mean((a_noisy[:, 0] - a_clean[:, 0]) ** 2))
+    err_raw = np.sqrt(np.mean((raw - a_clean[:, 0]) ** 2))
+    assert err_smoothed < 0.1 * err_raw
+    # peak accelerations stay physiological (the ramps: 60 deg/s in 0.1 s ~ 10 rad/s^2)
+    assert np.max(np.abs(a_noisy[:, 0])) < 30.0
