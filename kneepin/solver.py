@@ -35,6 +35,7 @@ BOUND_TOL = 1e-7  # a variable this close to a bound is taken as on it by the po
 CUBIC_HESSIAN_FLOOR = 1e-6
 SQP_MAX_STEPS = 60
 SQP_STEP_TOL = 1e-11
+KKT_TOL = 1e-9  # stationarity and multiplier signs, relative to the largest gradient
 
 
 @dataclass(frozen=True)
@@ -148,13 +149,13 @@ class ProxSuiteSolver:
             while objective(p, x + t * d) > f0 + 1e-4 * t * slope and t > 1e-8:
                 t *= 0.5
             x = x + t * d
+            polished = polish(p, x)  # Newton on the active set: done if it is optimal
+            if polished is not None and kkt_violation(p, polished) < KKT_TOL:
+                return SolverOutput(polished, "solved", iterations, True)
             if np.max(np.abs(t * d)) < SQP_STEP_TOL:
                 break
-        else:
-            return SolverOutput(x, "max_iter", iterations, False)
-        polished = polish(p, x)
-        return SolverOutput(polished if polished is not None else x, "solved", iterations,
-                            polished is not None)
+        ok = kkt_violation(p, x) < KKT_TOL
+        return SolverOutput(x, "solved" if ok else "max_iter", iterations, False)
 
 
 def objective(p: QPData, x: np.ndarray) -> float:
@@ -211,3 +212,23 @@ def _solve_free(p: QPData, y: np.ndarray, free: np.ndarray, quadratic: bool) -> 
         if np.max(np.abs(step), initial=0.0) < 1e-15:
             break
     return y
+
+
+def kkt_violation(p: QPData, x: np.ndarray) -> float:
+    """Largest violation of the KKT conditions at x (relative to the largest gradient entry).
+
+    Multipliers of A x = b by least squares on the free variables; bound multipliers are the
+    rest of the gradient, which must be >= 0 at a lower bound and <= 0 at an upper bound.
+    """
+    grad = p.c + p.H @ x
+    if p.cubic is not None:
+        grad = grad + 3.0 * p.cubic * x**2
+    at_lb = x <= p.lb + BOUND_TOL
+    at_ub = x >= p.ub - BOUND_TOL
+    free = ~(at_lb | at_ub)
+    y = np.linalg.lstsq(p.A[:, free].T, -grad[free], rcond=None)[0] if free.any() \
+        else np.linalg.lstsq(p.A.T, -grad, rcond=None)[0]
+    z = grad + p.A.T @ y
+    violation = np.concatenate([np.abs(z[free]), np.maximum(-z[at_lb], 0.0),
+                                np.maximum(z[at_ub], 0.0), [np.max(np.abs(p.A @ x - p.b))]])
+    return float(violation.max() / max(np.max(np.abs(grad)), 1e-12))
