@@ -256,7 +256,13 @@ def shortfall(problem: AllocationProblem, solver: ProxSuiteSolver) -> np.ndarray
 
 def solve_problem(problem: AllocationProblem,
                   solver: ProxSuiteSolver | None = None) -> AllocationResult:
-    """Solve a built problem; an infeasible one is reported with its shortfall, not raised."""
+    """Solve a built problem.
+
+    An infeasible problem is reported, not raised: status "infeasible", ``shortfall_nm`` the
+    torques no admissible muscle forces can balance, and NaN forces, reaction and residual
+    (no number is given that does not satisfy the equations). Build it with
+    ``reserves=True`` to get forces with reserve torques instead.
+    """
     solver = solver or ProxSuiteSolver()
     out = solver.solve(problem.qp)
     forces = problem.forces(out.x)
@@ -270,6 +276,9 @@ def solve_problem(problem: AllocationProblem,
             status = "infeasible"
     activations = out.x[: problem.n_muscles].copy() if problem.criterion.uses_activation \
         else None
+    if status != "solved":  # no answer rather than a wrong one
+        forces, residual = np.full_like(forces, np.nan), np.full(3, np.nan)
+        activations = None if activations is None else np.full_like(activations, np.nan)
     norms = np.linalg.norm(problem.geometry.moments_in_tibia, axis=0)
     objective = problem.criterion.value(forces, activations, problem.pcsa_m2, norms)
     reaction = reaction_force(problem.wrench.force_in_tibia_n, problem.geometry.directions,

@@ -13,8 +13,12 @@ deceleration ramps; secondary rotations coupled to flexion from the Rajagopal 20
 knee centre on the anterior shin, its force perpendicular to the dynamometer arm (which turns
 about the flexion axis only), so its components in the tibia frame follow from the 3-D
 kinematics. Torque curves: shapes peaking at 55 deg (extension) and 40 deg (flexion) of
-flexion (literature.md: 38-49 deg and 37-46 deg); peak values scaled to the largest the
-model's muscles can hold with every criterion (see :func:`generated_isokinetic_trial`).
+flexion (literature.md: 38-49 deg and 37-46 deg), building up and fading with the
+dynamometer's speed in the 0.1 s ramps; peaks 120 N m (extension, 1.5 N m/kg) and 60 N m
+(flexion), below the 2.5-3.5 and 1-1.6 N m/kg isometric strengths of adult men (Sarabon 2021,
+literature.md) because the generic Gait2392 muscles must hold them with every criterion:
+J1-J3 hold every sample; J4's Hill capacities cannot hold the leg near 90-100 deg (see the
+study report), whatever the effort.
 Velocities and accelerations come from the angles by smoothing splines with generalized
 cross-validation (Woltring 1986; :func:`scipy.interpolate.make_smoothing_spline`).
 """
@@ -101,18 +105,18 @@ def smoothed_derivatives(time_s: np.ndarray, q: np.ndarray) -> tuple[np.ndarray,
     return out_q, out_v, out_a
 
 
-def _flexion_profile(rate_hz: float, ramp_s: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
-    """Time and flexion [deg]: 100 -> 0 -> 100 deg at 60 deg/s, trapezoidal speed with
-    ``ramp_s`` of acceleration and deceleration at each end of each phase."""
+def _flexion_profile(rate_hz: float, ramp_s: float = 0.1) -> tuple[np.ndarray, ...]:
+    """Time, flexion [deg] and speed [deg/s]: 100 -> 0 -> 100 deg at 60 deg/s, with ``ramp_s``
+    of smooth (smoothstep) acceleration and deceleration at each end of each phase."""
     speed = ISOKINETIC_SPEED_DEG_S
     half = 100.0 / speed + ramp_s
     t = np.arange(0.0, 2 * half + 0.5 / rate_hz, 1.0 / rate_hz)
     tau = np.where(t < half, t, t - half)
-    velocity = np.where(t < half, -speed, speed) * np.clip(
-        np.minimum(tau, half - tau) / ramp_s, 0.0, 1.0)
+    ramp = np.clip(np.minimum(tau, half - tau) / ramp_s, 0.0, 1.0)
+    velocity = np.where(t < half, -speed, speed) * (3 * ramp**2 - 2 * ramp**3)  # smoothstep
     flexion = 100.0 + np.concatenate(
         [[0.0], np.cumsum(0.5 * (velocity[1:] + velocity[:-1]) * np.diff(t))])
-    return t, np.clip(flexion, 0.0, 100.0)
+    return t, np.clip(flexion, 0.0, 100.0), velocity
 
 
 def torque_shape(flexion_deg: np.ndarray, extending: np.ndarray) -> np.ndarray:
@@ -148,14 +152,16 @@ def generated_isokinetic_trial(knee: KneeModel, extension_peak_nm: float = 120.0
     The pad force is set so that the pad's moment about the flexion axis follows the torque
     curves (extension phase: the pad resists extension; flexion phase: it resists flexion).
     """
-    t, flexion_deg = _flexion_profile(rate_hz)
+    t, flexion_deg, speed_deg_s = _flexion_profile(rate_hz)
     extending = t < t[-1] / 2
     varus, rotation = coupled_rotations_rad(np.deg2rad(flexion_deg))
     q = np.column_stack([np.deg2rad(flexion_deg), varus, rotation])
     if noise_deg > 0:
         q = q + np.deg2rad(noise_deg) * np.random.default_rng(seed).standard_normal(q.shape)
-    torque = torque_shape(flexion_deg, extending) * np.where(extending, extension_peak_nm,
-                                                             -flexion_peak_nm)
+    # effort builds up and fades with the dynamometer's speed (smoothstep of |v| / 60 deg/s)
+    ramp = np.clip(np.abs(speed_deg_s) / ISOKINETIC_SPEED_DEG_S, 0.0, 1.0)
+    effort = torque_shape(flexion_deg, extending) * (3 * ramp**2 - 2 * ramp**3)
+    torque = effort * np.where(extending, extension_peak_nm, -flexion_peak_nm)
     lever = -PAD_POINT_IN_ARM_M[1]  # a force along the arm's x acts 0.35 m from the axis
     forces, points = pad_loads(knee, np.clip(q, knee.lower_limits, knee.upper_limits),
                                torque / lever)

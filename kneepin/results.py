@@ -76,6 +76,22 @@ class AllocationResult:
         """[compression, ap_shear, ml_shear] [N]."""
         return decompose_reaction(self.reaction_n)
 
+    @property
+    def antagonist_force_n(self) -> float:
+        """Summed force of the antagonists [N]: the muscles whose flexion moment arm opposes
+        the flexion torque the muscles must produce (flexors during an extension task)."""
+        return float(self.forces_n[self._antagonists()].sum())
+
+    @property
+    def antagonist_active_force_n(self) -> float:
+        """The antagonists' force less their passive (Hill) tension [N]."""
+        active = self.forces_n - self.problem.offset_n
+        return float(active[self._antagonists()].sum())
+
+    def _antagonists(self) -> np.ndarray:
+        required = self.problem.tau_nm[0]
+        return np.sign(self.problem.moment_arms_m[0]) == -np.sign(required)
+
 
 @dataclass(frozen=True)
 class TrialResult:
@@ -128,6 +144,10 @@ class TrialResult:
                 table[f"{name}_N"] = reactions[:, i]
             for i, name in enumerate(REACTION_NAMES):
                 table[f"{name}_BW"] = reactions[:, i] / bw
+            antagonist = np.array([r.antagonist_force_n for r in rows])
+            table["antagonist_N"] = antagonist
+            table["antagonist_BW"] = antagonist / bw
+            table["antagonist_active_N"] = [r.antagonist_active_force_n for r in rows]
             table["status"] = [r.status for r in rows]
             table["iterations"] = [r.iterations for r in rows]
             table["residual_Nm"] = [float(np.max(np.abs(r.residual_nm))) for r in rows]

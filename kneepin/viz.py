@@ -26,28 +26,30 @@ without a server; :meth:`KneeScene.start_server` and :meth:`KneeScene.connect` m
 from __future__ import annotations
 
 import base64
-import contextlib
 import html
 import importlib.resources
-import io
+import warnings
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import meshcat
-import meshcat.geometry as mg
 import numpy as np
 import pinocchio as pin
 import umsgpack
 import zmq
-from meshcat.animation import Animation, AnimationClip, AnimationTrack
-from meshcat.path import Path as MeshcatPath
-from pinocchio.visualize import MeshcatVisualizer
 
 from kneepin.exceptions import InputError, KneepinError
 from kneepin.model import KneeModel
 from kneepin.muscles import MUSCLE_NAMES, MuscleSet
+
+with warnings.catch_warnings():  # meshcat's server imports zmq.eventloop.ioloop (deprecated)
+    warnings.simplefilter("ignore", DeprecationWarning)
+    import meshcat
+    import meshcat.geometry as mg
+    from meshcat.animation import Animation, AnimationClip, AnimationTrack
+    from meshcat.path import Path as MeshcatPath
+    from pinocchio.visualize import MeshcatVisualizer
 
 COLD_RGB = (0.15, 0.35, 0.95)  # colour of a muscle at 0 N
 HOT_RGB = (0.90, 0.05, 0.05)  # colour at max_force_n and above
@@ -202,6 +204,11 @@ class _Pose:
         return out
 
 
+def _pack(command: dict) -> bytes:
+    """msgpack bytes of a command, floats in single precision (what three.js keeps)."""
+    return umsgpack.packb(command, force_float_precision="single")
+
+
 def _y_to(direction: np.ndarray) -> np.ndarray:
     """A rotation taking +y (the axis of meshcat's cylinders) to a unit direction."""
     return pin.Quaternion.FromTwoVectors(np.array([0.0, 1.0, 0.0]), direction).matrix()
@@ -254,7 +261,7 @@ class _LiveLink:
 
     def send(self, command: dict) -> None:
         self._request([command["type"].encode(), command["path"].encode(),
-                       umsgpack.packb(command)])
+                       _pack(command)])
 
     def close(self) -> None:
         self._socket.close(linger=0)
@@ -306,6 +313,17 @@ class _Recorder:
         return out + [node.animation for node in nodes if node.animation is not None]
 
 
+class _SetRawProperty:
+    """meshcat's SetProperty without lower-casing the key (three.js' ``userData``)."""
+
+    def __init__(self, path: str, key: str, value: Any) -> None:
+        self.path, self.key, self.value = path, key, value
+
+    def lower(self) -> dict[str, Any]:
+        return {"type": "set_property", "path": self.path, "property": self.key,
+                "value": self.value}
+
+
 class _SetAnimationAt:
     """meshcat's SetAnimation, kept at a path of ours: meshcat's server replays its tree in
     insertion order, and an animation stored at the root would reach a late browser before
@@ -330,24 +348,25 @@ class KneeScene:
             trial (the largest force rounded up to 1, 2, 2.5 or 5 x 10^k, at least 100 N).
         force_scale_n_per_m: length scale of the reaction force arrow [N/m].
         moment_scale_nm_per_m: length scale of the moment arrow [N m/m].
-        offset_m: where a second knee (:meth:`compare`) is drawn relative to the first, in
-            the pelvis frame [m], shape (3,). The default, anterior, puts the two side by side
-            in the lateral view; (0, 0, 0.3) would place it lateral (behind, seen from the side).
+        spacing_m: distance between the two knees of :meth:`compare` [m]; the second is
+            drawn to the right of the first on screen (perpendicular to the view, which looks
+            at the lateral side, so mostly anterior): both are then seen at the same size.
 
     Raises:
-        InputError: a scale or offset that is not a positive / finite number.
+        InputError: a scale or the spacing is not a positive number.
     """
 
     def __init__(self, knee: KneeModel, muscles: MuscleSet, *, max_force_n: float | None = None,
                  force_scale_n_per_m: float = DEFAULT_FORCE_SCALE_N_PER_M,
                  moment_scale_nm_per_m: float = DEFAULT_MOMENT_SCALE_NM_PER_M,
-                 offset_m: Sequence[float] = (0.9, 0.0, 0.0)) -> None:
+                 spacing_m: float = 0.9) -> None:
         for name, value in [("force_scale_n_per_m", force_scale_n_per_m),
                             ("moment_scale_nm_per_m", moment_scale_nm_per_m),
+                            ("spacing_m", spacing_m),
                             ("max_force_n", 1.0 if max_force_n is None else max_force_n)]:
             if not (np.isfinite(value) and value > 0):
                 raise InputError(f"{name} must be a positive number, got {value}")
-        self.offset_m = _checked(offset_m, "offset_m", (3,))
+        self.spacing_m = float(spacing_m)
         self.knee, self.muscles = knee, muscles
         self.max_force_n = max_force_n
         self.force_scale_n_per_m = float(force_scale_n_per_m)
@@ -395,13 +414,7 @@ class KneeScene:
         max_force = self._max_force(forces)
         self._layout([label], max_force, [f"flexion {np.rad2deg(q[0]):.1f}\N{DEGREE SIGN}"])
         self._stop_animation()
-        poses = self._poses("knee0", q, forces, reaction, moment, max_force)
-        for path, pose in poses.items():
-            node = self.viewer[path]
-            node.set_transform(pose.matrix())
-            node.set_property("visible", pose.visible)
-            if pose.rgb is not None:
-                node.set_property("color", [*map(float, pose.rgb), 1.0])
+        self._apply(self._poses("knee0", q, forces, reaction, moment, max_force))
 
     def animate_trial(self, time_s: np.ndarray, q: np.ndarray, muscle_forces_n: np.ndarray,
                       reaction_force_in_tibia_n: np.ndarray, knee_moment_in_tibia_nm: np.ndarray,
@@ -429,7 +442,7 @@ class KneeScene:
                 repetitions: int = 1) -> None:
         """Animate two criteria side by side on the same kinematics, with one colour scale.
 
-        The second knee is drawn ``offset_m`` from the first; each knee is labelled.
+        The second knee is drawn ``spacing_m`` right of the first; each knee is labelled.
 
         Raises:
             InputError, JointLimitError: as :meth:`animate_trial`, naming the criterion.
@@ -455,7 +468,7 @@ class KneeScene:
     def static_html(self, title: str = "kneepin") -> str:
         """The scene as one self-contained HTML page (meshcat's viewer inlined, no server)."""
         script = (importlib.resources.files("meshcat") / "viewer" / "dist" / "main.min.js")
-        calls = "\n".join(f'run("{base64.b64encode(umsgpack.packb(c)).decode()}");'
+        calls = "\n".join(f'run("{base64.b64encode(_pack(c)).decode()}");'
                           for c in self._recorder.commands())
         return _HTML.format(title=html.escape(title), viewer=script.read_text(), commands=calls)
 
@@ -531,10 +544,16 @@ class KneeScene:
 
     def _animate(self, time_s: np.ndarray, q: np.ndarray, trials: list[TrialLoads],
                  repetitions: int) -> None:
+        if isinstance(repetitions, bool) or not isinstance(repetitions, int) or repetitions < 1:
+            raise InputError(f"repetitions must be a positive integer, got {repetitions!r}")
         time_s = _checked(time_s, "time_s", (-1,))
         n = len(time_s)
-        if n == 0 or np.any(np.diff(time_s) <= 0):
-            raise InputError("time_s must hold at least one sample and increase strictly")
+        if n == 0:
+            raise InputError("time_s must hold at least one sample")
+        if np.any(np.diff(time_s) <= 0):
+            i = int(np.argmax(np.diff(time_s) <= 0)) + 1
+            raise InputError(f"time_s must increase strictly; time_s[{i}] = {time_s[i]:g} s "
+                             f"follows time_s[{i - 1}] = {time_s[i - 1]:g} s")
         q = _checked(q, "q", (n, 3))
         for i in range(n):
             self.knee.check_q(q[i], name=f"q[{i}]")
@@ -562,11 +581,14 @@ class KneeScene:
             for k, (forces, reaction, moment) in enumerate(loads):
                 poses |= self._poses(f"knee{k}", q[i], forces[i], reaction[i], moment[i],
                                      max_force)
+            if i == 0:  # the still scene (before playback; and where a track is constant)
+                self._apply(poses)
             for path, pose in poses.items():
                 node = tracks.setdefault(path, {})
+                quaternion = pin.Quaternion(pose.rotation).coeffs().tolist()  # x, y, z, w
                 for prop, jstype, value in [
                         ("position", "vector3", pose.position.tolist()),
-                        ("quaternion", "quaternion", pin.Quaternion(pose.rotation).coeffs().tolist()),
+                        ("quaternion", "quaternion", quaternion),
                         ("scale", "vector3", np.asarray(pose.scale, float).tolist()),
                         ("visible", "boolean", bool(pose.visible))]:
                     node.setdefault(prop, (jstype, []))[1].append(value)
@@ -587,6 +609,14 @@ class KneeScene:
                 animation.clips[MeshcatPath(("meshcat", *path.split("/")))] = clip
         self.viewer.window.send(_SetAnimationAt(animation, self._animation_path, repetitions))
 
+    def _apply(self, poses: dict[str, _Pose]) -> None:
+        for path, pose in poses.items():
+            node = self.viewer[path]
+            node.set_transform(pose.matrix())
+            node.set_property("visible", pose.visible)
+            if pose.rgb is not None:
+                node.set_property("color", [*map(float, pose.rgb), 1.0])
+
     def _layout(self, labels: list[str], max_force_n: float, hud_texts: list[str]) -> None:
         """(Re)build the knees, the camera and the overlay for len(labels) knees."""
         n_knees = len(labels)
@@ -595,25 +625,24 @@ class KneeScene:
         while len(self._bones) > n_knees:
             self._bones.pop()
             self.viewer[f"knee{len(self._bones)}"].delete()
-        offsets = [PELVIS_TO_DISPLAY @ self.offset_m * (k - (n_knees - 1) / 2)
-                   for k in range(n_knees)]
+        toward_camera = _VIEW_DIRECTION / np.linalg.norm(_VIEW_DIRECTION)
+        right = np.cross(-toward_camera, [0.0, 0.0, 1.0])
+        right /= np.linalg.norm(right)
+        up = np.cross(right, -toward_camera)
+        offsets = [self.spacing_m * (k - (n_knees - 1) / 2) * right for k in range(n_knees)]
         for k, offset in enumerate(offsets):
             placement = np.eye(4)
             placement[:3, :3] = PELVIS_TO_DISPLAY
             placement[:3, 3] = offset - PELVIS_TO_DISPLAY @ self._knee_centre
             self.viewer[f"knee{k}"].set_transform(placement)
-        # camera: the knees' span plus 0.55 m each side fills the width of a 4:3 window
-        half_width = 0.55 + float(np.linalg.norm(offsets[-1] - offsets[0])) / 2
+        # camera: the knees' span plus 0.65 m each side fills the width of a 4:3 window
+        half_width = 0.65 + float(np.linalg.norm(offsets[-1] - offsets[0])) / 2
         half_height = half_width * _SCREEN_PX[1] / _SCREEN_PX[0]
         distance = half_height / np.tan(_FOV_RAD / 2)
-        toward_camera = _VIEW_DIRECTION / np.linalg.norm(_VIEW_DIRECTION)
         camera = distance * toward_camera
         self.viewer["/Cameras/default/rotated/<object>"].set_property(
             "position", [float(camera[0]), float(camera[2]), float(-camera[1])])
         # overlay: a plane through the origin facing the camera, 1 unit = 1 screen pixel
-        right = np.cross(-toward_camera, [0.0, 0.0, 1.0])
-        right /= np.linalg.norm(right)
-        up = np.cross(right, -toward_camera)
         metres_per_px = 2 * half_height / _SCREEN_PX[1]
         overlay = np.eye(4)
         overlay[:3, :3] = metres_per_px * np.column_stack([right, up, toward_camera])
@@ -624,16 +653,16 @@ class KneeScene:
         for k, (label, offset) in enumerate(zip(labels, offsets)):
             if label:
                 x_px = _SCREEN_PX[0] / 2 + float(offset @ right) / metres_per_px
-                self._put(f"overlay/labels/k{k}", _text(label, 26), x_px, 110)
+                y_px = 60 if n_knees == 1 else 175  # below the legend
+                self._put(f"overlay/labels/k{k}", _text(label, 26), x_px, y_px)
         for j, text in enumerate(hud_texts):
-            self._put(f"overlay/hud/f{j}", _text(text, 22), _SCREEN_PX[0] - 150, 40,
+            self._put(f"overlay/hud/f{j}", _text(text, 22), 150, _SCREEN_PX[1] - 40,
                       visible=j == 0)
 
     def _add_knee(self, root: str) -> None:
         bones = MeshcatVisualizer(self.knee.model, None, self.knee.visual_model)
         bones.initViewer(viewer=self.viewer)
-        with contextlib.redirect_stdout(io.StringIO()):
-            bones.loadViewerModel(rootNodeName=root)
+        bones.loadViewerModel(rootNodeName=root)
         self._bones.append(bones)
         for name in MUSCLE_NAMES:
             n_segments = max(len(self.muscles.paths[name]) - 1, 1) if name != "QUAD" else 1
@@ -652,28 +681,29 @@ class KneeScene:
         legend = "overlay/legend"
         reaction_cm = self.force_scale_n_per_m / 100
         moment_cm = self.moment_scale_nm_per_m / 100
-        self.viewer[legend].set_property("userData", {
+        self.viewer.window.send(_SetRawProperty(f"/meshcat/{legend}", "userData", {
             "muscle_colour": f"linear RGB from {_hex(COLD_RGB):06x} at 0 N to "
                              f"{_hex(HOT_RGB):06x} at {max_force_n:g} N (clipped)",
             "muscle_radius_m": [MIN_RADIUS_M, MAX_RADIUS_M],
             "max_force_n": max_force_n,
             "reaction_force_scale_n_per_m": self.force_scale_n_per_m,
-            "knee_moment_scale_nm_per_m": self.moment_scale_nm_per_m})
-        self._put(f"{legend}/title", _text("muscle force", 22), 125, 30)
+            "knee_moment_scale_nm_per_m": self.moment_scale_nm_per_m}))
+        x0, y0 = _SCREEN_PX[0] - 320, 40  # top right, below meshcat's "Open Controls"
+        self._put(f"{legend}/title", _text("muscle force", 22), x0 + 100, y0)
         n_boxes = 8
         for j in range(n_boxes):
             rgb = force_rgb(max_force_n * j / (n_boxes - 1), max_force_n)
             self._put(f"{legend}/bar{j}", mg.Mesh(mg.Box([20.0, 14.0, 1.0]), _flat(rgb)),
-                      55 + 20 * j, 58)
-        self._put(f"{legend}/min", _text("0 N", 18), 55, 80)
-        self._put(f"{legend}/max", _text(f"{max_force_n:g} N", 18), 195, 80)
+                      x0 + 30 + 20 * j, y0 + 28)
+        self._put(f"{legend}/min", _text("0 N", 18), x0 + 30, y0 + 50)
+        self._put(f"{legend}/max", _text(f"{max_force_n:g} N", 18), x0 + 170, y0 + 50)
         for j, (name, rgb, text) in enumerate([
                 ("reaction", REACTION_RGB, f"reaction force: 1 cm = {reaction_cm:g} N"),
                 ("moment", MOMENT_RGB, f"knee moment: 1 cm = {moment_cm:g} N\N{MIDDLE DOT}m")]):
-            y_px = 110 + 26 * j
+            y_px = y0 + 80 + 26 * j
             self._put(f"{legend}/{name}_key", mg.Mesh(mg.Box([24.0, 6.0, 1.0]), _flat(rgb)),
-                      57, y_px)
-            self._put(f"{legend}/{name}", _text(text, 18), 205, y_px)
+                      x0 + 32, y_px)
+            self._put(f"{legend}/{name}", _text(text, 18), x0 + 175, y_px)
 
     def _put(self, path: str, obj: mg.Mesh, x_px: float, y_px: float,
              visible: bool = True) -> None:
@@ -740,7 +770,7 @@ def _arrow(path: str, origin: np.ndarray, vector: np.ndarray, n_heads: int) -> d
     return poses
 
 
-_MUSCLES = f"one column per muscle line: {', '.join(MUSCLE_NAMES)}"
+_MUSCLES = f"muscles in the order {', '.join(MUSCLE_NAMES)}"
 
 
 def _checked(x: Any, name: str, shape: tuple[int, ...], meaning: str = "",

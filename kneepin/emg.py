@@ -1,0 +1,58 @@
+"""Temporal comparison of predicted muscle forces with EMG on/off patterns.
+
+A signal is **on** where it reaches 10 % of its own maximum over the trial (the same rule for
+the EMG envelope and for the predicted force; a muscle predicted silent throughout is off).
+The agreement score of a muscle is the fraction of samples where prediction and EMG are in the
+same state. EMG is linearly interpolated onto the trial's time samples.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from kneepin.exceptions import InputError
+
+ON_THRESHOLD = 0.10  # fraction of the signal's maximum
+
+
+def on_off(signal: np.ndarray, threshold: float = ON_THRESHOLD) -> np.ndarray:
+    """Boolean on/off of a non-negative signal: on where >= threshold * its maximum."""
+    signal = np.asarray(signal, float)
+    peak = np.max(signal) if signal.size else 0.0
+    if peak <= 0.0:
+        return np.zeros(signal.shape, bool)
+    return signal >= threshold * peak
+
+
+@dataclass(frozen=True)
+class EmgComparison:
+    time_s: np.ndarray
+    predicted_on: dict[str, np.ndarray]
+    emg_on: dict[str, np.ndarray]
+    scores: dict[str, float]
+
+    @property
+    def mean_score(self) -> float:
+        return float(np.mean(list(self.scores.values())))
+
+
+def compare_with_emg(time_s: np.ndarray, forces: pd.DataFrame, emg_time_s: np.ndarray,
+                     envelopes: pd.DataFrame, threshold: float = ON_THRESHOLD) -> EmgComparison:
+    """Compare on/off timing of predicted forces (columns = muscles) with EMG envelopes.
+
+    Raises:
+        InputError: the EMG does not cover the trial's time span.
+    """
+    if emg_time_s[0] > time_s[0] + 1e-9 or emg_time_s[-1] < time_s[-1] - 1e-9:
+        raise InputError(f"EMG covers {emg_time_s[0]:.3f}-{emg_time_s[-1]:.3f} s but the trial "
+                         f"spans {time_s[0]:.3f}-{time_s[-1]:.3f} s")
+    predicted_on, emg_on, scores = {}, {}, {}
+    for name in envelopes.columns:
+        emg = np.interp(time_s, emg_time_s, envelopes[name].to_numpy(float))
+        predicted_on[name] = on_off(forces[name].to_numpy(float), threshold)
+        emg_on[name] = on_off(emg, threshold)
+        scores[name] = float(np.mean(predicted_on[name] == emg_on[name]))
+    return EmgComparison(np.asarray(time_s), predicted_on, emg_on, scores)

@@ -1,0 +1,156 @@
+"""Figures of the study (matplotlib, PNG and SVG), forces normalized by body weight.
+
+Each function takes the study's result tables (pandas DataFrames with the columns of
+:meth:`kneepin.results.TrialResult.to_dataframe`, plus ``phase`` or ``moment``) and writes
+``<name>.png`` and ``<name>.svg`` into a folder, returning the PNG path.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from kneepin.muscles import MUSCLE_NAMES  # noqa: E402
+
+FLEXORS = MUSCLE_NAMES[1:]  # every line but QUAD flexes the knee over most of the range
+PHASE_STYLE = {"extension": "-", "flexion": "--"}
+GENERATED_NOTE = "generated trial (not measured)"
+
+
+def _save(fig, folder: Path, name: str) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    png = folder / f"{name}.png"
+    fig.savefig(png, dpi=110, bbox_inches="tight")
+    fig.savefig(folder / f"{name}.svg", bbox_inches="tight")
+    plt.close(fig)
+    return png
+
+
+def _criteria(table: pd.DataFrame) -> list[str]:
+    return list(dict.fromkeys(table["criterion"]))
+
+
+def isokinetic_muscle_forces(table: pd.DataFrame, folder: Path, note: str = GENERATED_NOTE,
+                             planes: str = "3d") -> Path:
+    """One panel per muscle line: force [BW] vs flexion, criteria overlaid, phases styled."""
+    rows = table[table["planes"] == planes]
+    fig, axes = plt.subplots(2, 5, figsize=(17, 6.5), sharex=True)
+    for ax, muscle in zip(axes.flat, MUSCLE_NAMES):
+        for k, criterion in enumerate(_criteria(rows)):
+            for phase, style in PHASE_STYLE.items():
+                part = rows[(rows["criterion"] == criterion) & (rows["phase"] == phase)]
+                ax.plot(part["flexion_deg"], part[f"{muscle}_BW"], style, color=f"C{k}",
+                        label=f"{criterion} {phase}")
+        ax.set_title(muscle)
+        ax.grid(alpha=0.3)
+    for ax in axes[1]:
+        ax.set_xlabel("flexion [deg]")
+    for ax in axes[:, 0]:
+        ax.set_ylabel("force [BW]")
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle(f"Isokinetic 60 deg/s, muscle forces ({planes}; solid: extension, dashed: "
+                 f"flexion) - {note}")
+    return _save(fig, folder, "isokinetic_muscle_forces")
+
+
+def isokinetic_reaction(table: pd.DataFrame, folder: Path, note: str = GENERATED_NOTE,
+                        planes: str = "3d") -> Path:
+    """Anterior-posterior shear and compression [BW] vs flexion per criterion."""
+    rows = table[table["planes"] == planes]
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5), sharex=True)
+    for ax, column, title in ((axes[0], "ap_shear_BW", "anterior-posterior shear "
+                               "(+ anterior on tibia)"), (axes[1], "compression_BW",
+                                                          "compression")):
+        for k, criterion in enumerate(_criteria(rows)):
+            for phase, style in PHASE_STYLE.items():
+                part = rows[(rows["criterion"] == criterion) & (rows["phase"] == phase)]
+                ax.plot(part["flexion_deg"], part[column], style, color=f"C{k}",
+                        label=f"{criterion} {phase}")
+        ax.set_title(title)
+        ax.set_xlabel("flexion [deg]")
+        ax.set_ylabel("force [BW]")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.suptitle(f"Isokinetic 60 deg/s, tibiofemoral joint reaction ({planes}) - {note}")
+    return _save(fig, folder, "isokinetic_joint_reaction")
+
+
+def isometric_summary(table: pd.DataFrame, folder: Path, planes: str = "3d") -> Path:
+    """Quadriceps and summed flexors, shear and compression [BW] vs angle, per moment."""
+    rows = table[table["planes"] == planes].copy()
+    rows["flexors_BW"] = rows[[f"{m}_BW" for m in FLEXORS]].sum(axis=1)
+    fig, axes = plt.subplots(2, 2, figsize=(12, 8), sharex=True)
+    panels = (("QUAD_BW", "quadriceps"), ("flexors_BW", "hamstrings + all flexors"),
+              ("ap_shear_BW", "AP shear (+ anterior on tibia)"),
+              ("compression_BW", "compression"))
+    for ax, (column, title) in zip(axes.flat, panels):
+        for k, criterion in enumerate(_criteria(rows)):
+            for moment, style in (("internal", "-o"), ("external", "--s")):
+                part = rows[(rows["criterion"] == criterion) & (rows["moment"] == moment)]
+                ax.plot(part["flexion_deg"], part[column], style, color=f"C{k}", ms=4,
+                        label=f"{criterion}, {moment} moment")
+        ax.set_title(title)
+        ax.set_ylabel("force [BW]")
+        ax.grid(alpha=0.3)
+    for ax in axes[1]:
+        ax.set_xlabel("flexion [deg]")
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle(f"Isometric extension, 48 N m with a 2.4 N m internal/external moment "
+                 f"({planes})")
+    return _save(fig, folder, "isometric")
+
+
+def antagonists_3d_vs_sagittal(table: pd.DataFrame, folder: Path) -> Path:
+    """Antagonist force [BW] with (3-D) and without (sagittal) the out-of-plane equations."""
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for k, criterion in enumerate(_criteria(table)):
+        for planes, style in (("3d", "-o"), ("sagittal", ":x")):
+            part = table[(table["criterion"] == criterion) & (table["planes"] == planes)]
+            part = part.groupby("flexion_deg")["antagonist_BW"].max()
+            ax.plot(part.index, part.to_numpy(), style, color=f"C{k}", ms=4,
+                    label=f"{criterion} {planes}")
+    ax.set_xlabel("flexion [deg]")
+    ax.set_ylabel("antagonist force [BW]")
+    ax.set_title("Isometric: antagonist co-contraction, 3-D vs sagittal knee")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    return _save(fig, folder, "antagonists_3d_vs_sagittal")
+
+
+def emg_agreement(time_s: np.ndarray, predicted_on: dict[str, np.ndarray],
+                  emg_on: dict[str, np.ndarray], scores: dict[str, float],
+                  folder: Path) -> Path:
+    """On/off timing of predicted force and EMG per muscle, with the agreement score."""
+    names = list(emg_on)
+    fig, axes = plt.subplots(len(names), 1, figsize=(9, 1.2 * len(names) + 1), sharex=True,
+                             squeeze=False)
+    for ax, name in zip(axes[:, 0], names):
+        ax.fill_between(time_s, 0, emg_on[name], step="mid", alpha=0.4, label="EMG on")
+        ax.fill_between(time_s, 0, 0.5 * predicted_on[name], step="mid", alpha=0.7,
+                        label="predicted on")
+        ax.set_yticks([])
+        ax.set_ylabel(f"{name}\n{100 * scores[name]:.0f} %", rotation=0, ha="right",
+                      va="center")
+    axes[0, 0].legend(fontsize=7, loc="upper right")
+    axes[-1, 0].set_xlabel("time [s]")
+    fig.suptitle("EMG vs predicted on/off (agreement: % of samples in the same state)")
+    return _save(fig, folder, "emg_agreement")
+
+
+def trial_moments(time_s: np.ndarray, tau_nm: np.ndarray, folder: Path,
+                  note: str = GENERATED_NOTE) -> Path:
+    """The trial's knee torques from inverse dynamics (flexion, varus, rotation) vs time."""
+    fig, axes = plt.subplots(3, 1, figsize=(9, 6.5), sharex=True)
+    for ax, k, name in zip(axes, range(3), ("flexion", "varus", "internal rotation")):
+        ax.plot(time_s, tau_nm[:, k])
+        ax.set_ylabel(f"{name}\n[N m]")
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle(f"Knee torques the muscles must produce (RNEA) - {note}")
+    return _save(fig, folder, "isokinetic_trial_moments")

@@ -1,0 +1,259 @@
+"""The study: run the isometric and isokinetic exercises, write tables, figures and a report.
+
+``kneepin study --out DIR`` runs both exercises with every criterion, 3-D and sagittal, and
+writes into DIR: ``isometric.csv``/``.sto``, ``isokinetic.csv``/``.sto``, the input trial
+(``isokinetic_trial.csv``), the figures (PNG + SVG) and ``report.md``. Nothing already in DIR
+is overwritten without ``--force``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from kneepin.allocation import PLANES, solve_trial
+from kneepin.criteria import CRITERIA, STUDY_CRITERIA, get_criterion
+from kneepin.exceptions import DataFileError, UnknownName
+from kneepin.exercises import (
+    generated_isokinetic_trial,
+    isometric_samples,
+    smoothed_derivatives,
+    trial_samples,
+)
+from kneepin.io import TrialData, read_trial, write_sto, write_table_csv, write_trial_csv
+from kneepin.model import POSTURES, load_knee_model
+from kneepin.muscles import DEFAULT_MAX_STRESS_PA, MUSCLE_NAMES, MuscleSet
+
+FIGURES = ("isokinetic_muscle_forces", "isokinetic_joint_reaction", "isometric",
+           "antagonists_3d_vs_sagittal", "isokinetic_trial_moments")
+
+
+@dataclass
+class StudyOptions:
+    """What to run. Defaults: the study of MISSION.md."""
+
+    criteria: tuple[str, ...] = STUDY_CRITERIA
+    planes: tuple[str, ...] = ("3d", "sagittal")
+    max_stress_pa: float = DEFAULT_MAX_STRESS_PA
+    reserves: bool = True
+    posture: str = "seated"
+    trial_path: Path | None = None
+    emg_path: Path | None = None
+    progress: bool = True
+    notes: list[str] = field(default_factory=list)
+
+
+def _progress(total: int, label: str, enabled: bool):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=label, unit="sample", disable=not enabled, leave=False)
+
+
+def run_isometric(muscles: MuscleSet, options: StudyOptions) -> pd.DataFrame:
+    """The 12 isometric samples for every criterion and planes: one table."""
+    samples, cases = isometric_samples(muscles.knee)
+    with _progress(len(samples), "isometric", options.progress) as bar:
+        result = solve_trial(muscles, samples, options.criteria, options.planes,
+                             options.max_stress_pa, options.reserves,
+                             extra_columns={"moment": [c.moment for c in cases]},
+                             progress=bar.update)
+    return result.to_dataframe()
+
+
+def isokinetic_phases(trial: TrialData) -> list[str]:
+    """"extension" where flexion decreases, "flexion" where it increases (smoothed)."""
+    _, v, _ = smoothed_derivatives(trial.time_s, trial.q_rad)
+    phase = np.where(v[:, 0] <= 0.0, "extension", "flexion")
+    return phase.tolist()
+
+
+def run_isokinetic(muscles: MuscleSet, trial: TrialData, options: StudyOptions) -> pd.DataFrame:
+    samples = trial_samples(muscles.knee, trial)
+    with _progress(len(samples), "isokinetic", options.progress) as bar:
+        result = solve_trial(muscles, samples, options.criteria, options.planes,
+                             options.max_stress_pa, options.reserves,
+                             extra_columns={"phase": isokinetic_phases(trial)},
+                             progress=bar.update)
+    return result.to_dataframe()
+
+
+def trial_torques(muscles: MuscleSet, trial: TrialData) -> np.ndarray:
+    """Generalized knee torques of a trial's samples [N m], (n, 3)."""
+    from kneepin.dynamics import knee_wrench
+
+    return np.array([knee_wrench(muscles.knee, s.q, s.v, s.a, s.loads).tau_nm
+                     for s in trial_samples(muscles.knee, trial)])
+
+
+def planned_files(out: Path, with_emg: bool) -> list[Path]:
+    names = ["isometric.csv", "isometric.sto", "isokinetic.csv", "isokinetic.sto",
+             "isokinetic_trial.csv", "report.md"]
+    names += [f"{f}.{ext}" for f in FIGURES for ext in ("png", "svg")]
+    if with_emg:
+        names += ["emg_agreement.png", "emg_agreement.svg"]
+    return [out / n for n in names]
+
+
+def check_output_folder(out: Path, files: Sequence[Path], force: bool) -> None:
+    """Refuse to overwrite anything without force (names the files that exist)."""
+    existing = [f.name for f in files if f.exists()]
+    if existing and not force:
+        raise DataFileError(f"{out} already has {', '.join(existing)}; pass --force to "
+                            "overwrite them (nothing was written)")
+
+
+def run_study(out: Path, options: StudyOptions, force: bool = False) -> dict[str, object]:
+    """Run everything and write the outputs into ``out``; returns the key numbers."""
+    from kneepin import plots
+    from kneepin.report import study_report
+
+    out = Path(out)
+    check_output_folder(out, planned_files(out, options.emg_path is not None), force)
+    knee = load_knee_model(options.posture)
+    muscles = MuscleSet(knee)
+    if options.trial_path is not None:
+        trial, generated = read_trial(options.trial_path), False
+    else:
+        trial, generated = generated_isokinetic_trial(knee), True
+    isometric = run_isometric(muscles, options)
+    isokinetic = run_isokinetic(muscles, trial, options)
+    out.mkdir(parents=True, exist_ok=True)
+    for name, table in (("isometric", isometric), ("isokinetic", isokinetic)):
+        write_table_csv(table, out / f"{name}.csv", force=True)
+        write_sto(table, out / f"{name}.sto", force=True, name=f"kneepin {name}")
+    write_trial_csv(trial, out / "isokinetic_trial.csv", force=True)
+    note = "generated trial (not measured)" if generated else f"trial {trial.source}"
+    figures = [plots.isokinetic_muscle_forces(isokinetic, out, note),
+               plots.isokinetic_reaction(isokinetic, out, note),
+               plots.isometric_summary(isometric, out),
+               plots.antagonists_3d_vs_sagittal(isometric, out),
+               plots.trial_moments(trial.time_s, trial_torques(muscles, trial), out, note)]
+    emg = None
+    if options.emg_path is not None:
+        emg = _emg(options.emg_path, isokinetic, out)
+        figures.append(out / "emg_agreement.png")
+    text, numbers = study_report(isometric, isokinetic, options, trial, generated,
+                                 [f.name for f in figures], knee, emg)
+    (out / "report.md").write_text(text)
+    return numbers
+
+
+def _emg(path: Path, isokinetic: pd.DataFrame, out: Path):
+    from kneepin import plots
+    from kneepin.emg import compare_with_emg
+    from kneepin.io import read_emg_csv
+
+    emg_time, envelopes = read_emg_csv(path, MUSCLE_NAMES)
+    rows = isokinetic[(isokinetic["planes"] == "3d")]
+    criterion = rows["criterion"].iloc[0]
+    rows = rows[rows["criterion"] == criterion]
+    comparison = compare_with_emg(rows["time_s"].to_numpy(), rows[list(MUSCLE_NAMES)].fillna(0.0),
+                                  emg_time, envelopes)
+    plots.emg_agreement(comparison.time_s, comparison.predicted_on, comparison.emg_on,
+                        comparison.scores, out)
+    return criterion, comparison
+
+
+# ------------------------------------------------------------------------------------- CLI
+def _names(text: str, valid: Sequence[str], kind: str) -> tuple[str, ...]:
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    for n in names:
+        if n not in valid:
+            raise UnknownName(kind, n, list(valid))
+    return names
+
+
+def _options(args: argparse.Namespace) -> StudyOptions:
+    criteria = _names(args.criteria, list(CRITERIA), "criterion")
+    for c in criteria:
+        get_criterion(c)
+    return StudyOptions(criteria=criteria, planes=_names(args.planes, list(PLANES), "planes"),
+                        max_stress_pa=args.sigma, reserves=args.reserves,
+                        posture=args.posture,
+                        trial_path=getattr(args, "trial", None),
+                        emg_path=getattr(args, "emg", None), progress=not args.quiet)
+
+
+def cmd_study(args: argparse.Namespace) -> int:
+    import time
+
+    start = time.perf_counter()
+    numbers = run_study(args.out, _options(args), force=args.force)
+    print(f"wrote {args.out}/report.md and the tables and figures beside it "
+          f"({time.perf_counter() - start:.1f} s)")
+    for line in numbers.get("summary", []):
+        print(line)
+    return 0
+
+
+def cmd_exercise(args: argparse.Namespace) -> int:
+    options = _options(args)
+    out = Path(args.out)
+    name = args.command
+    files = [out / f"{name}.csv", out / f"{name}.sto"]
+    check_output_folder(out, files, args.force)
+    knee = load_knee_model(options.posture)
+    muscles = MuscleSet(knee)
+    if name == "isometric":
+        table = run_isometric(muscles, options)
+    else:
+        trial = read_trial(args.trial) if args.trial else generated_isokinetic_trial(knee)
+        table = run_isokinetic(muscles, trial, options)
+    write_table_csv(table, files[0], force=True)
+    write_sto(table, files[1], force=True, name=f"kneepin {name}")
+    bad = table[table["status"] != "solved"]
+    print(f"wrote {files[0]} and {files[1]}: {len(table)} rows; {len(bad)} rows not solved"
+          + ("" if options.reserves else " (use --reserves to complete them)"))
+    return 0
+
+
+def _common(p: argparse.ArgumentParser, trial: bool) -> None:
+    p.add_argument("--out", type=Path, required=True, metavar="DIR",
+                   help="folder for the outputs (created if missing)")
+    p.add_argument("--force", action="store_true", help="overwrite files already in DIR")
+    p.add_argument("--criteria", default=",".join(STUDY_CRITERIA),
+                   help=f"comma-separated criteria among {', '.join(CRITERIA)} "
+                   "(default %(default)s)")
+    p.add_argument("--planes", default="3d,sagittal",
+                   help="3d (three knee moments balanced) and/or sagittal (flexion only) "
+                   "(default %(default)s)")
+    p.add_argument("--sigma", type=float, default=DEFAULT_MAX_STRESS_PA, metavar="PA",
+                   help="maximum muscle stress [Pa] (default %(default).3g)")
+    p.add_argument("--posture", default="seated", choices=list(POSTURES),
+                   help="hip posture and gravity (default seated: hip 45 deg)")
+    p.add_argument("--reserves", action=argparse.BooleanOptionalAction, default=True,
+                   help="complete samples the muscles cannot hold with penalized reserve "
+                   "actuators, reported per sample (default on; --no-reserves reports them "
+                   "as infeasible with NaN forces)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    if trial:
+        p.add_argument("--trial", type=Path, metavar="FILE",
+                       help="your isokinetic trial (.csv, .mot or .sto; see README) instead "
+                       "of the generated one")
+
+
+def add_study_commands(sub) -> None:
+    """Register ``isometric``, ``isokinetic`` and ``study`` on the CLI's subparsers."""
+    iso = sub.add_parser("isometric", help="isometric extension at 0-100 deg",
+                         description="Isometric extension at 0, 20, ..., 100 deg: 48 N m with "
+                         "a 2.4 N m internal or external moment; writes isometric.csv/.sto.")
+    _common(iso, trial=False)
+    iso.set_defaults(func=cmd_exercise)
+    kin = sub.add_parser("isokinetic", help="isokinetic flexion/extension at 60 deg/s",
+                         description="Isokinetic flexion/extension at 60 deg/s over 0-100 deg "
+                         "(a generated trial unless --trial); writes isokinetic.csv/.sto.")
+    _common(kin, trial=True)
+    kin.set_defaults(func=cmd_exercise)
+    study = sub.add_parser("study", help="run the whole study: tables, figures, report",
+                           description="Run both exercises with every criterion, 3-D and "
+                           "sagittal, and write tables, figures and report.md into DIR.")
+    _common(study, trial=True)
+    study.add_argument("--emg", type=Path, metavar="FILE",
+                       help="EMG envelopes (CSV: time_s and one column per muscle) to "
+                       "compare on/off timing with the isokinetic predictions")
+    study.set_defaults(func=cmd_study)

@@ -1,0 +1,126 @@
+"""The study end to end: the CLI, the files it writes, their numbers; bad user files."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from kneepin.cli import main
+from kneepin.exercises import generated_isokinetic_trial, smoothed_derivatives
+from kneepin.io import TrialData, write_trial_csv
+from kneepin.muscles import MUSCLE_NAMES
+from kneepin.study import trial_torques
+
+ALLOCATION_COLUMNS = (["time_s", "flexion_deg", "varus_deg", "rotation_deg", "criterion",
+                       "planes"] + list(MUSCLE_NAMES) + [f"{m}_BW" for m in MUSCLE_NAMES]
+                      + ["compression_N", "ap_shear_N", "ml_shear_N", "compression_BW",
+                         "ap_shear_BW", "ml_shear_BW", "status", "iterations", "residual_Nm"])
+
+
+@pytest.fixture(scope="module")
+def short_trial(tmp_path_factory, knee):
+    """Every 6th sample of the generated trial, as a user's CSV file."""
+    trial = generated_isokinetic_trial(knee)
+    keep = slice(0, None, 6)
+    short = TrialData(trial.time_s[keep], trial.q_rad[keep], trial.load_force_n[keep],
+                      trial.load_point_m[keep], trial.load_moment_nm[keep])
+    path = tmp_path_factory.mktemp("trial") / "trial.csv"
+    write_trial_csv(short, path)
+    return path, short
+
+
+@pytest.fixture(scope="module")
+def study_dir(tmp_path_factory, short_trial):
+    out = tmp_path_factory.mktemp("study")
+    emg = out.parent / "emg.csv"
+    t = np.linspace(0.0, short_trial[1].time_s[-1], 200)
+    extension = (t < t[-1] / 2).astype(float)
+    pd.DataFrame({"time_s": t, "QUAD": 0.05 + extension, "SM": 0.05 + 1 - extension}).to_csv(
+        emg, index=False)
+    code = main(["study", "--out", str(out), "--trial", str(short_trial[0]), "--criteria",
+                 "J1,J3,J4", "--emg", str(emg), "--quiet"])
+    assert code == 0
+    return out
+
+
+def test_study_writes_tables_figures_and_report(study_dir):
+    for name in ("isometric.csv", "isometric.sto", "isokinetic.csv", "isokinetic.sto",
+                 "isokinetic_trial.csv", "report.md", "isometric.png", "isometric.svg",
+                 "isokinetic_muscle_forces.png", "isokinetic_joint_reaction.png",
+                 "antagonists_3d_vs_sagittal.png", "isokinetic_trial_moments.png",
+                 "emg_agreement.png"):
+        assert (study_dir / name).stat().st_size > 500, name
+    report = (study_dir / "report.md").read_text()
+    assert "## 3-D vs sagittal" in report and "**Finding.**" in report
+    assert "## EMG comparison" in report and "* QUAD:" in report
+    assert "![isometric.png](isometric.png)" in report
+
+
+def test_isometric_table_rows_columns_and_equilibrium(study_dir, muscles):
+    table = pd.read_csv(study_dir / "isometric.csv")
+    assert len(table) == 6 * 2 * 3 * 2  # angles x moments x criteria x planes
+    assert set(ALLOCATION_COLUMNS + ["moment"]) <= set(table.columns)
+    assert set(table["moment"]) == {"internal", "external"}
+    solved = table[table["status"] == "solved"]
+    for _, row in solved.iterrows():
+        geometry = muscles.geometry(np.deg2rad([row["flexion_deg"], 0.0, 0.0]))
+        forces = row[list(MUSCLE_NAMES)].to_numpy(float)
+        reserve = row[["reserve_flexion_Nm", "reserve_varus_Nm", "reserve_rotation_Nm"]]
+        moments = geometry.moment_arms @ forces + reserve.to_numpy(float)
+        axial = 2.4 if row["moment"] == "external" else -2.4
+        expected = [-48.0, 0.0, axial]
+        rows = [0, 1, 2] if row["planes"] == "3d" else [0]
+        np.testing.assert_allclose(moments[rows], np.array(expected)[rows], atol=1e-6)
+        assert np.all(forces >= -1e-9)
+
+
+def test_sagittal_linear_criterion_uses_no_antagonist(study_dir):
+    table = pd.read_csv(study_dir / "isometric.csv")
+    sagittal_j1 = table[(table["criterion"] == "J1") & (table["planes"] == "sagittal")]
+    flexors = [m for m in MUSCLE_NAMES if m != "QUAD"]
+    assert np.all(sagittal_j1[flexors].to_numpy() == 0.0)
+    threed_j1 = table[(table["criterion"] == "J1") & (table["planes"] == "3d")]
+    assert threed_j1["antagonist_N"].max() > 100.0  # 3-D: co-contraction appears
+
+
+def test_isokinetic_table_phases(study_dir, short_trial):
+    table = pd.read_csv(study_dir / "isokinetic.csv")
+    assert len(table) == short_trial[1].n_samples * 3 * 2
+    assert set(table["phase"]) == {"extension", "flexion"}
+    first = table[(table["criterion"] == "J1") & (table["planes"] == "3d")]
+    assert (first["phase"].iloc[0], first["phase"].iloc[-1]) == ("extension", "flexion")
+
+
+def test_nothing_is_overwritten_without_force(study_dir, short_trial, capsys):
+    before = (study_dir / "report.md").stat().st_mtime_ns
+    code = main(["study", "--out", str(study_dir), "--trial", str(short_trial[0]), "--quiet"])
+    assert code == 2
+    assert "already has isometric.csv" in capsys.readouterr().err
+    assert (study_dir / "report.md").stat().st_mtime_ns == before
+
+
+def test_bad_user_trial_file_is_named(tmp_path, capsys):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("time_s,flexion_deg\n0,10\n0.1,12\n")
+    code = main(["isokinetic", "--out", str(tmp_path / "o"), "--trial", str(bad), "--quiet"])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "bad.csv" in err and "force_x_n" in err
+    assert not (tmp_path / "o" / "isokinetic.csv").exists()
+
+
+def test_unknown_criterion_on_the_cli(tmp_path, capsys):
+    assert main(["isometric", "--out", str(tmp_path), "--criteria", "J9"]) == 2
+    assert "unknown criterion 'J9'; valid criterions are: J1, J2, J3, J4" in \
+        capsys.readouterr().err
+
+
+def test_generated_trial_moments_are_smooth(knee, muscles):
+    trial = generated_isokinetic_trial(knee)
+    tau = trial_torques(muscles, trial)
+    span = np.ptp(tau[:, 0])
+    assert np.max(np.abs(np.diff(tau[:, 0]))) < 0.08 * span  # no jumps (10 ms samples)
+    assert np.max(np.abs(np.diff(tau[:, 0], 2))) < 0.03 * span
+    _, _, a = smoothed_derivatives(trial.time_s, trial.q_rad)
+    assert np.max(np.abs(a[:, 0])) < 20.0  # rad/s^2, the 0.1 s ramps
