@@ -39,7 +39,8 @@ class UnknownName(KneepinError, ValueError):
         self.kind = kind
         self.name = name
         self.valid = list(valid)
-        super().__init__(f"unknown {kind} '{name}'; valid {kind}s are: " + ", ".join(self.valid))
+        plural = {"criterion": "criteria", "planes": "planes"}.get(kind, kind + "s")
+        super().__init__(f"unknown {kind} '{name}'; valid {plural} are: " + ", ".join(self.valid))
 
 
 class JointLimitError(InputError):

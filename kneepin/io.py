@@ -440,3 +440,18 @@ def write_trial_sto(trial: TrialData, path: str | Path, force: bool = False) -> 
         DataFileError: the file exists and ``force`` is False.
     """
     return write_sto(_trial_table(trial, STO_COLUMNS, trial.q_rad), path, force, name="trial")
+
+
+def read_results_csv(path: str | Path) -> pd.DataFrame:
+    """A results table written by :func:`write_table_csv` (e.g. ``kneepin study``'s).
+
+    Raises:
+        DataFileError: the file is missing or is not a CSV table.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DataFileError(f"{path}: results file not found")
+    try:
+        return pd.read_csv(path)
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as err:
+        raise DataFileError(f"{path}: not a results table ({err})") from err

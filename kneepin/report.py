@@ -78,7 +78,7 @@ def finding(antagonists, body_weight_n: float) -> str:
 
 
 def study_report(isometric, isokinetic, options, trial, generated, figures, knee,
-                 emg=None) -> tuple[str, dict[str, object]]:
+                 emg=None, scene_file: str | None = None) -> tuple[str, dict[str, object]]:
     """The report's Markdown and the key numbers."""
     bw = knee.body_weight_n
     criteria = list(options.criteria)
@@ -147,6 +147,11 @@ def study_report(isometric, isokinetic, options, trial, generated, figures, knee
                   "signal's maximum). Agreement (% of samples in the same state):", ""]
         lines += [f"* {m}: {100 * s:.0f} %" for m, s in comparison.scores.items()]
         lines += [f"* mean: {100 * comparison.mean_score:.0f} %", ""]
+    if scene_file:
+        lines += ["## 3-D scene", "", f"[The animated knee, muscles and loads]({scene_file}) "
+                  f"({' and '.join(dict.fromkeys([criteria[0], criteria[-1]]))} side by side; "
+                  "opens in a browser, no server).",
+                  ""]
     lines += ["## Figures", ""] + [f"![{f}]({f})" for f in figures] + [""]
     summary = [f"{c}: peak QUAD {numbers[c]['peak quadriceps force'][1]:.2f} BW, peak "
                f"compression {numbers[c]['peak compression'][1]:.2f} BW" for c in criteria]

@@ -148,6 +148,12 @@ class TrialResult:
             table["antagonist_N"] = antagonist
             table["antagonist_BW"] = antagonist / bw
             table["antagonist_active_N"] = [r.antagonist_active_force_n for r in rows]
+            wrench_force = np.array([r.problem.wrench.force_in_tibia_n for r in rows])
+            wrench_moment = np.array([r.problem.wrench.moment_in_tibia_nm for r in rows])
+            for i, axis in enumerate("xyz"):
+                table[f"intersegmental_force_{axis}_N"] = wrench_force[:, i]
+            for i, axis in enumerate("xyz"):
+                table[f"intersegmental_moment_{axis}_Nm"] = wrench_moment[:, i]
             table["status"] = [r.status for r in rows]
             table["iterations"] = [r.iterations for r in rows]
             table["residual_Nm"] = [float(np.max(np.abs(r.residual_nm))) for r in rows]

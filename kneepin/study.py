@@ -29,6 +29,7 @@ from kneepin.io import TrialData, read_trial, write_sto, write_table_csv, write_
 from kneepin.model import POSTURES, load_knee_model
 from kneepin.muscles import DEFAULT_MAX_STRESS_PA, MUSCLE_NAMES, MuscleSet
 
+SCENE_HTML = "isokinetic_scene.html"
 FIGURES = ("isokinetic_muscle_forces", "isokinetic_joint_reaction", "isometric",
            "antagonists_3d_vs_sagittal", "isokinetic_trial_moments")
 
@@ -92,7 +93,7 @@ def trial_torques(muscles: MuscleSet, trial: TrialData) -> np.ndarray:
 
 def planned_files(out: Path, with_emg: bool) -> list[Path]:
     names = ["isometric.csv", "isometric.sto", "isokinetic.csv", "isokinetic.sto",
-             "isokinetic_trial.csv", "report.md"]
+             "isokinetic_trial.csv", "report.md", SCENE_HTML]
     names += [f"{f}.{ext}" for f in FIGURES for ext in ("png", "svg")]
     if with_emg:
         names += ["emg_agreement.png", "emg_agreement.svg"]
@@ -137,10 +138,24 @@ def run_study(out: Path, options: StudyOptions, force: bool = False) -> dict[str
     if options.emg_path is not None:
         emg = _emg(options.emg_path, isokinetic, out)
         figures.append(out / "emg_agreement.png")
+    scene_file = _scene_html(knee, muscles, isokinetic, options, out, note)
     text, numbers = study_report(isometric, isokinetic, options, trial, generated,
-                                 [f.name for f in figures], knee, emg)
+                                 [f.name for f in figures], knee, emg, scene_file)
     (out / "report.md").write_text(text)
     return numbers
+
+
+def _scene_html(knee, muscles, isokinetic: pd.DataFrame, options: StudyOptions, out: Path,
+                note: str) -> str:
+    """The animated 3-D scene of the isokinetic trial (first and last criteria side by side)."""
+    from kneepin.show import scene_from_results
+
+    planes = "3d" if "3d" in options.planes else options.planes[0]
+    every = max(1, int(np.ceil(isokinetic["time_s"].nunique() / 200)))  # <= 200 frames
+    shown = list(dict.fromkeys([options.criteria[0], options.criteria[-1]]))  # e.g. J1 vs J4
+    scene = scene_from_results(knee, muscles, isokinetic, shown, planes, every)
+    scene.export_html(out / SCENE_HTML, title=f"kneepin isokinetic - {note}")
+    return SCENE_HTML
 
 
 def _emg(path: Path, isokinetic: pd.DataFrame, out: Path):
@@ -237,6 +252,42 @@ def _common(p: argparse.ArgumentParser, trial: bool) -> None:
                        "of the generated one")
 
 
+def cmd_view(args: argparse.Namespace) -> int:
+    import time
+
+    from kneepin.io import read_results_csv
+    from kneepin.show import scene_from_results
+
+    knee = load_knee_model(args.posture)
+    muscles = MuscleSet(knee)
+    criteria = _names(args.criteria, list(CRITERIA), "criterion")
+    if args.results is not None:
+        table, source = read_results_csv(args.results), str(args.results)
+    else:
+        options = StudyOptions(criteria=criteria, planes=(args.planes,), progress=not args.quiet)
+        trial = read_trial(args.trial) if args.trial else generated_isokinetic_trial(knee)
+        table, source = run_isokinetic(muscles, trial, options), "computed trial"
+    scene = scene_from_results(knee, muscles, table, criteria, args.planes, args.every, source)
+    if args.export is not None:
+        if args.export.exists() and not args.force:
+            raise DataFileError(f"{args.export} exists; pass --force to overwrite it")
+        scene.export_html(args.export, title=f"kneepin {', '.join(criteria)}")
+        print(f"wrote {args.export} (open it in a browser; no server needed)")
+    if args.serve_seconds != 0:
+        url = scene.start_server()
+        print(f"meshcat viewer: {url}  (Ctrl-C to stop)", flush=True)
+        try:
+            deadline = time.monotonic() + (args.serve_seconds if args.serve_seconds > 0
+                                           else float("inf"))
+            while time.monotonic() < deadline:
+                time.sleep(0.2)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            scene.close()
+    return 0
+
+
 def add_study_commands(sub) -> None:
     """Register ``isometric``, ``isokinetic`` and ``study`` on the CLI's subparsers."""
     iso = sub.add_parser("isometric", help="isometric extension at 0-100 deg",
@@ -257,3 +308,26 @@ def add_study_commands(sub) -> None:
                        help="EMG envelopes (CSV: time_s and one column per muscle) to "
                        "compare on/off timing with the isokinetic predictions")
     study.set_defaults(func=cmd_study)
+    view = sub.add_parser("view", help="see the knee, its muscles and loads in the browser",
+                          description="Animate a trial in meshcat: bones, muscle lines coloured "
+                          "and sized by force, the joint reaction force and the intersegmental "
+                          "moment as arrows. Reads a results table (e.g. DIR/isokinetic.csv "
+                          "from `kneepin study`) or computes the isokinetic trial.")
+    view.add_argument("--results", type=Path, metavar="CSV",
+                      help="a results table written by kneepin (isokinetic.csv)")
+    view.add_argument("--trial", type=Path, metavar="FILE",
+                      help="compute this trial instead (default: the generated one)")
+    view.add_argument("--criteria", default="J1",
+                      help="one criterion, or two comma-separated to compare side by side")
+    view.add_argument("--planes", default="3d", choices=list(PLANES))
+    view.add_argument("--posture", default="seated", choices=list(POSTURES))
+    view.add_argument("--every", type=int, default=1, metavar="N",
+                      help="show every N-th sample (default 1)")
+    view.add_argument("--export", type=Path, metavar="HTML",
+                      help="also write a standalone HTML file of the animated scene")
+    view.add_argument("--force", action="store_true", help="overwrite --export")
+    view.add_argument("--serve-seconds", type=float, default=-1, metavar="S",
+                      help="serve the live viewer for S seconds (default: until Ctrl-C; "
+                      "0: do not serve, with --export)")
+    view.add_argument("--quiet", action="store_true", help="no progress bar")
+    view.set_defaults(func=cmd_view)

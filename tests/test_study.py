@@ -112,7 +112,7 @@ def test_bad_user_trial_file_is_named(tmp_path, capsys):
 
 def test_unknown_criterion_on_the_cli(tmp_path, capsys):
     assert main(["isometric", "--out", str(tmp_path), "--criteria", "J9"]) == 2
-    assert "unknown criterion 'J9'; valid criterions are: J1, J2, J3, J4" in \
+    assert "unknown criterion 'J9'; valid criteria are: J1, J2, J3, J4" in \
         capsys.readouterr().err
 
 
@@ -124,3 +124,27 @@ def test_generated_trial_moments_are_smooth(knee, muscles):
     assert np.max(np.abs(np.diff(tau[:, 0], 2))) < 0.03 * span
     _, _, a = smoothed_derivatives(trial.time_s, trial.q_rad)
     assert np.max(np.abs(a[:, 0])) < 20.0  # rad/s^2, the 0.1 s ramps
+
+
+def test_view_exports_the_results_scene(study_dir, tmp_path, capsys):
+    html = tmp_path / "scene.html"
+    assert main(["view", "--results", str(study_dir / "isokinetic.csv"), "--criteria",
+                 "J1,J4", "--export", str(html), "--serve-seconds", "0", "--every", "3"]) == 0
+    text = html.read_text()
+    assert "<script" in text and "http://" not in text.replace("http://www.w3.org", "")
+    assert text.count('run("') > 10  # scene commands, animation included, inlined
+    assert (study_dir / "isokinetic_scene.html").stat().st_size > 500_000
+    assert "[The animated knee, muscles and loads](isokinetic_scene.html)" in \
+        (study_dir / "report.md").read_text()
+
+
+def test_view_bad_inputs(study_dir, tmp_path, capsys):
+    results = str(study_dir / "isokinetic.csv")
+    assert main(["view", "--results", results, "--criteria", "J2", "--serve-seconds",
+                 "0"]) == 2
+    assert "unknown criterion 'J2'; valid criteria are: J1, J3, J4" in capsys.readouterr().err
+    table = pd.read_csv(results).drop(columns=["GASL", "GASL_BW"])
+    mismatched = tmp_path / "other_model.csv"
+    table.to_csv(mismatched, index=False)
+    assert main(["view", "--results", str(mismatched), "--serve-seconds", "0"]) == 2
+    assert "does not match the model: missing columns GASL" in capsys.readouterr().err
