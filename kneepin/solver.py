@@ -36,6 +36,9 @@ CUBIC_HESSIAN_FLOOR = 1e-6
 SQP_MAX_STEPS = 60
 SQP_STEP_TOL = 1e-11
 KKT_TOL = 1e-9  # stationarity and multiplier signs, relative to the largest gradient
+MULTIPLIER_TOL = 1e-8  # a ProxSuite bound multiplier beyond this marks its bound active
+OBJECTIVE_TOL = 1e-7  # relative objective increase that rejects a polish (a wrong active
+# set costs far more: 1-60 % was seen; ProxSuite's own answer is good to ~1e-8)
 
 
 @dataclass(frozen=True)
@@ -53,10 +56,14 @@ class QPData:
 
 @dataclass(frozen=True)
 class SolverOutput:
+    """x, status ("solved", "max_iter", "primal_infeasible", ...), ProxSuite iterations (0:
+    solved exactly on the previous sample's active set), whether polished, bound multipliers."""
+
     x: np.ndarray
-    status: str  # "solved", "max_iter", "primal_infeasible", "dual_infeasible", "not_run"
+    status: str
     iterations: int
     polished: bool
+    z: np.ndarray | None = None
 
 
 _STATUS = {
@@ -88,6 +95,8 @@ class ProxSuiteSolver:
         self.eps_abs = eps_abs
         self.warm_start = warm_start
         self._qps: dict[tuple[int, int], list] = {}
+        # last active set (at lower, at upper bound) and solution, per problem shape
+        self._active: dict[tuple[int, int, bool], tuple[np.ndarray, ...]] = {}
 
     def _qp(self, n: int, n_eq: int):
         key = (n, n_eq)
@@ -117,18 +126,32 @@ class ProxSuiteSolver:
             entry[1] = True
         qp.solve()
         status = _STATUS.get(qp.results.info.status, str(qp.results.info.status))
-        return SolverOutput(qp.results.x.copy(), status, int(qp.results.info.iter), False)
+        return SolverOutput(qp.results.x.copy(), status, int(qp.results.info.iter), False,
+                            qp.results.z.copy())
 
     def solve(self, p: QPData) -> SolverOutput:
-        """Solve the problem; LP/QP directly, cubic by sequential QP; then polish."""
-        if p.cubic is None:
-            out = self.solve_qp(p)
-            if out.status != "solved":
-                return out
-            x = polish(p, out.x)
-            return SolverOutput(x if x is not None else out.x, "solved", out.iterations,
-                                x is not None)
-        return self._solve_cubic(p)
+        """Solve the problem, exactly when it can.
+
+        First the previous sample's active set (same problem shape) is tried: the bounds it
+        had are fixed, the rest solved exactly, and the answer kept only if it satisfies the
+        KKT conditions (along a trial this succeeds on most samples). Otherwise ProxSuite
+        (LP/QP) or the sequential QP (cubic), then the polish.
+        """
+        key = (len(p.c), p.A.shape[0], p.cubic is not None)
+        previous = self._active.get(key)
+        if previous is not None:
+            x = active_set_solve(p, *previous)
+            if x is not None:
+                self._active[key] = (*previous[:2], x)
+                return SolverOutput(x, "solved", 0, True)
+        out = self.solve_qp(p) if p.cubic is None else self._solve_cubic(p)
+        if out.status == "solved" and p.cubic is None:
+            x = polish(p, out.x, out.z)
+            out = SolverOutput(x if x is not None else out.x, "solved", out.iterations,
+                               x is not None, out.z)
+        if out.status == "solved" and out.polished:
+            self._active[key] = (out.x <= p.lb, out.x >= p.ub, out.x)
+        return out
 
     def _solve_cubic(self, p: QPData) -> SolverOutput:
         w = p.cubic
@@ -149,7 +172,7 @@ class ProxSuiteSolver:
             while objective(p, x + t * d) > f0 + 1e-4 * t * slope and t > 1e-8:
                 t *= 0.5
             x = x + t * d
-            polished = polish(p, x)  # Newton on the active set: done if it is optimal
+            polished = polish(p, x, step.z)  # Newton on the active set: done if optimal
             if polished is not None and kkt_violation(p, polished) < KKT_TOL:
                 return SolverOutput(polished, "solved", iterations, True)
             if np.max(np.abs(t * d)) < SQP_STEP_TOL:
@@ -166,50 +189,98 @@ def objective(p: QPData, x: np.ndarray) -> float:
     return float(value)
 
 
-def polish(p: QPData, x: np.ndarray) -> np.ndarray | None:
+def polish(p: QPData, x: np.ndarray, z: np.ndarray | None = None) -> np.ndarray | None:
     """Refine x on its active set so that A x = b holds to round-off (None if it cannot).
 
-    Variables within BOUND_TOL of a bound are fixed there; the others are solved for (KKT
+    A variable is on a bound if it lies within BOUND_TOL of it, or (first try) if ProxSuite's
+    bound multiplier z says so (z < 0: lower, z > 0: upper); the others are solved for (KKT
     Newton for a QP or the cubic, minimum-norm correction for an LP). A variable that the
-    solve pushes past a bound is fixed on it and the solve repeated.
+    solve pushes past a bound is fixed on it and the solve repeated. A result is kept if its
+    residual is round-off and it does not raise the objective (else the active set was wrong).
     """
     at_lb = x <= p.lb + BOUND_TOL
     at_ub = x >= p.ub - BOUND_TOL
+    candidates = [(at_lb, at_ub)]
+    if z is not None and len(z) == len(x):
+        nearer_lb = x - p.lb <= p.ub - x
+        candidates.insert(0, (at_lb | ((z < -MULTIPLIER_TOL) & nearer_lb),
+                              at_ub | ((z > MULTIPLIER_TOL) & ~nearer_lb)))
+    strict = 1e-12 * max(1.0, np.max(np.abs(p.b)))
+    reference = objective(p, np.clip(x, p.lb, p.ub))  # x is within EPS_ABS of the box
+    limit = reference + OBJECTIVE_TOL * max(1.0, abs(reference))
+    for lower, upper in candidates:
+        y = _fixed_set_solve(p, x, lower.copy(), upper.copy())
+        if y is not None and np.max(np.abs(p.A @ y - p.b)) <= strict \
+                and objective(p, y) <= limit:
+            return y
+    return None
+
+
+def active_set_solve(p: QPData, at_lb: np.ndarray, at_ub: np.ndarray,
+                     start: np.ndarray) -> np.ndarray | None:
+    """The exact optimum on a given active set (Newton from ``start``), or None if it is not
+    optimal there."""
+    y = _fixed_set_solve(p, start, at_lb.copy(), at_ub.copy(), grow=False)
+    if y is None or np.max(np.abs(p.A @ y - p.b)) > 1e-12 * max(1.0, np.max(np.abs(p.b))):
+        return None
+    return y if kkt_violation(p, y) < KKT_TOL else None
+
+
+def _fixed_set_solve(p: QPData, x: np.ndarray, at_lb: np.ndarray, at_ub: np.ndarray,
+                     grow: bool = True) -> np.ndarray | None:
+    """Fix the flagged bounds, solve for the rest; with grow, fix any variable pushed past a
+    bound and solve again. None if the result leaves the box."""
     quadratic = p.cubic is not None or bool(np.any(p.H))
-    for _ in range(len(x)):
+    for _ in range(len(x) if grow else 1):
         free = ~(at_lb | at_ub)
         y = np.where(at_lb, p.lb, np.where(at_ub, p.ub, x))
-        y = _solve_free(p, y, free, quadratic)
+        with np.errstate(over="ignore", invalid="ignore"):
+            y = _solve_free(p, y, free, quadratic)
+        if not np.all(np.isfinite(y)):
+            return None
         below, above = y < p.lb - 1e-12, y > p.ub + 1e-12
         if not (below.any() or above.any()):
-            break
+            return np.clip(y, p.lb, p.ub)
         at_lb |= below
         at_ub |= above
-    else:
-        return None
-    if np.max(np.abs(p.A @ y - p.b)) > max(np.max(np.abs(p.A @ x - p.b)), 1e-12):
-        return None
-    return np.clip(y, p.lb, p.ub)
+    return None
 
 
 def _solve_free(p: QPData, y: np.ndarray, free: np.ndarray, quadratic: bool) -> np.ndarray:
+    """Solve A x = b for the free variables: minimum-norm correction (LP) or the
+    equality-constrained Newton step (one for a QP, iterated for the cubic). The Hessians here
+    are diagonal, so each step is a Schur-complement solve of the size of A's rows."""
     y = y.copy()
     A_free = p.A[:, free]
+    if np.count_nonzero(p.H - np.diag(np.diag(p.H))):
+        raise ValueError("the polish handles diagonal Hessians only")
     if not quadratic:
         y[free] += np.linalg.lstsq(A_free, p.b - p.A @ y, rcond=None)[0]
         return y
-    m, k = A_free.shape[0], int(free.sum())
-    for _ in range(8):  # Newton on the equality-constrained free subproblem
-        hess = p.H[np.ix_(free, free)].copy()
-        grad = p.c[free] + p.H[free] @ y
+    h_diag = np.diag(p.H)[free]
+    for _ in range(1 if p.cubic is None else 30):
+        if np.max(np.abs(y[free]), initial=0.0) > 1e6:  # diverging: not this active set
+            y[free] = np.nan
+            break
+        grad = p.c[free] + h_diag * y[free]
+        hess = h_diag.copy()
         if p.cubic is not None:
-            hess += np.diag(6.0 * p.cubic[free] * y[free])
+            hess += 6.0 * p.cubic[free] * y[free]
             grad += 3.0 * p.cubic[free] * y[free] ** 2
-        kkt = np.block([[hess, A_free.T], [A_free, np.zeros((m, m))]])
-        rhs = np.concatenate([-grad, p.b - p.A @ y])
-        step = np.linalg.lstsq(kkt, rhs, rcond=None)[0][:k]
+        hess = np.maximum(hess, max(CUBIC_HESSIAN_FLOOR, 1e-6 * np.max(hess, initial=0.0)))
+        # min 1/2 d'D d + g'd  s.t.  A_F d = r:  d = D^-1 (A_F' lam - g)
+        r = p.b - p.A @ y
+        scaled = A_free / hess
+        schur, rhs = scaled @ A_free.T, r + scaled @ grad
+        try:
+            lam = np.linalg.solve(schur, rhs)
+        except np.linalg.LinAlgError:  # fewer free variables than equations
+            lam = np.linalg.lstsq(schur, rhs, rcond=None)[0]
+        step = (A_free.T @ lam - grad) / hess
         y[free] += step
-        if np.max(np.abs(step), initial=0.0) < 1e-15:
+        if not np.all(np.isfinite(y)):
+            break
+        if np.max(np.abs(step), initial=0.0) < 1e-14 * max(1.0, np.max(np.abs(y))):
             break
     return y
 

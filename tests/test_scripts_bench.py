@@ -1,0 +1,93 @@
+"""scripts/bench_allocation.py runs on a tiny trial and prints its tables."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "bench_allocation.py"
+
+
+@pytest.fixture(scope="module")
+def bench():
+    spec = importlib.util.spec_from_file_location("bench_allocation", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # its dataclasses look their module up there
+    spec.loader.exec_module(module)
+    yield module
+    del sys.modules[spec.name]
+
+
+def table_rows(out: str, title: str) -> list[list[str]]:
+    """The rows (split on blanks) of the table whose title line starts with title."""
+    lines = out.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith(title))
+    rows = []
+    for line in lines[start + 2 :]:  # title, header
+        if not line.strip():
+            break
+        rows.append(line.split())
+    return rows
+
+
+def test_bench_prints_every_criterion_and_mode(bench, capsys):
+    assert bench.main(["--samples", "20"]) == 0
+    out = capsys.readouterr().out
+    comparison = table_rows(out, "kneepin (cold_previous) vs scipy, 20 samples")
+    assert [row[0] for row in comparison] == ["J1", "J2", "J3", "J4", "J5"]
+    for row in comparison:
+        kp_ok, sp_ok = int(row[11]), int(row[12])
+        assert kp_ok == sp_ok == 20  # every sample feasible and solved by both
+        assert abs(float(row[13])) < 1e-6  # objectives agree with scipy
+        assert float(row[15]) < 1e-6  # equilibrium residual [N m]
+    modes = table_rows(out, "kneepin warm-start modes")
+    assert [(row[0], row[1]) for row in modes] == [
+        (c, m) for c in ("J1", "J2", "J3", "J4", "J5")
+        for m in ("cold_previous", "warm_previous", "none")]
+    assert "targets (cold_previous)" in out
+    assert "WARNING" not in out
+
+
+def test_bench_options_select_criteria_and_modes(bench, capsys):
+    assert bench.main(["--samples", "6", "--criteria", "J1", "J3",
+                       "--warm-start", "warm_previous"]) == 0
+    out = capsys.readouterr().out
+    assert [row[0] for row in table_rows(out, "kneepin (warm_previous) vs scipy")] == ["J1", "J3"]
+    assert [row[1] for row in table_rows(out, "kneepin warm-start modes")] == ["warm_previous"] * 2
+
+
+def test_trial_is_the_isokinetic_sequence(bench):
+    from kneepin.dynamics import knee_wrench
+    from kneepin.model import load_knee_model
+
+    knee = load_knee_model("seated")
+    samples = bench.isokinetic_samples(knee, 201, max_flexion_deg=90.0)
+    flexion = np.rad2deg([s.q[0] for s in samples])
+    assert flexion[0] == pytest.approx(0.0) and flexion[-1] == pytest.approx(0.0)
+    assert flexion.max() == pytest.approx(90.0)
+    assert samples[-1].time_s == pytest.approx(3.0)  # 180 deg at 60 deg/s
+    mid_flexing, mid_extending = samples[50], samples[150]  # 45 deg, each phase
+    assert np.rad2deg(mid_flexing.q) == pytest.approx([45.0, 1.5, 5.5])
+    assert np.rad2deg(mid_flexing.v[0]) == pytest.approx(60.0)
+    assert np.rad2deg(mid_extending.v[0]) == pytest.approx(-60.0)
+    tau_flexing = knee_wrench(knee, mid_flexing.q, mid_flexing.v, mid_flexing.a,
+                              mid_flexing.loads).tau_nm
+    tau_extending = knee_wrench(knee, mid_extending.q, mid_extending.v, mid_extending.a,
+                                mid_extending.loads).tau_nm
+    assert 70.0 < tau_flexing[0] < 90.0  # muscles must flex the knee ~80 N m
+    assert -160.0 < tau_extending[0] < -140.0  # and extend it ~150 N m
+
+
+def test_help_runs_as_a_script():
+    root = str(SCRIPT.parents[1])  # kneepin importable without installing it
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        p for p in (root, os.environ.get("PYTHONPATH")) if p)}
+    done = subprocess.run([sys.executable, str(SCRIPT), "--help"], capture_output=True,
+                          text=True, check=True, env=env)
+    assert "--warm-start" in done.stdout and "isokinetic" in done.stdout
