@@ -237,20 +237,20 @@ def _solver_form(A_u: np.ndarray, b: np.ndarray, terms, reserves: bool) -> QPDat
 
 
 def shortfall(problem: AllocationProblem, solver: ProxSuiteSolver) -> np.ndarray:
-    """The smallest (L1) part of the torques that muscles within bounds cannot balance [N m]."""
+    """The smallest (L1, in N m) part of the torques that muscles within bounds cannot
+    balance [N m], (3,): an LP with slack torques on the balanced rows."""
     p = problem.qp
     n, m = problem.n_muscles, len(problem.rows)
-    A = p.A[:m, :n]  # the equilibrium rows
-    eye = np.eye(m)
-    lp = QPData(H=np.zeros((n + 2 * m, n + 2 * m)),
-                c=np.concatenate([np.zeros(n), np.ones(2 * m)]),
-                A=np.hstack([A, eye, -eye]), b=p.b[:m], lb=np.zeros(n + 2 * m),
-                ub=np.concatenate([np.ones(n), np.full(2 * m, np.inf)]))
-    out = solver.solve(lp)
     row_scale = np.max(np.abs(problem.moment_arms_m[list(problem.rows)] * problem.scale_n),
                        axis=1)
+    slack = np.diag(1.0 / row_scale)  # the rows are scaled; the slacks are in N m
+    lp = QPData(H=np.zeros((n + 2 * m, n + 2 * m)),
+                c=np.concatenate([np.zeros(n), np.ones(2 * m)]),
+                A=np.hstack([p.A[:m, :n], slack, -slack]), b=p.b[:m], lb=np.zeros(n + 2 * m),
+                ub=np.concatenate([np.ones(n), np.full(2 * m, RESERVE_BOUND_NM)]))
+    out = solver.solve(lp)
     missing = np.zeros(3)
-    missing[list(problem.rows)] = (out.x[n : n + m] - out.x[n + m :]) * row_scale
+    missing[list(problem.rows)] = out.x[n : n + m] - out.x[n + m :]
     return missing
 
 

@@ -31,6 +31,7 @@ import proxsuite
 
 EPS_ABS = 1e-9
 MAX_ITER = 10_000
+DUALITY_GAP_TOL = 1e-10  # objectives are scaled to order one
 BOUND_TOL = 1e-7  # a variable this close to a bound is taken as on it by the polish
 CUBIC_HESSIAN_FLOOR = 1e-6
 SQP_MAX_STEPS = 60
@@ -106,6 +107,11 @@ class ProxSuiteSolver:
             qp.settings.eps_rel = 0.0
             qp.settings.max_iter = MAX_ITER
             qp.settings.verbose = False
+            # without it ProxSuite may stop on primal/dual residuals with an LP's duality
+            # gap still open (a wrong vertex, 0.2 % above the optimum, was seen)
+            qp.settings.check_duality_gap = True
+            qp.settings.eps_duality_gap_abs = DUALITY_GAP_TOL
+            qp.settings.eps_duality_gap_rel = 0.0
             qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
             self._qps[key] = [qp, False]
         return self._qps[key]
@@ -149,6 +155,8 @@ class ProxSuiteSolver:
             x = polish(p, out.x, out.z)
             out = SolverOutput(x if x is not None else out.x, "solved", out.iterations,
                                x is not None, out.z)
+        if p.cubic is None and not np.any(p.H) and not (out.status == "solved" and out.polished):
+            out = highs_fallback(p, out)  # a degenerate LP ProxSuite could not finish
         if out.status == "solved" and out.polished:
             self._active[key] = (out.x <= p.lb, out.x >= p.ub, out.x)
         return out
@@ -192,19 +200,21 @@ def objective(p: QPData, x: np.ndarray) -> float:
 def polish(p: QPData, x: np.ndarray, z: np.ndarray | None = None) -> np.ndarray | None:
     """Refine x on its active set so that A x = b holds to round-off (None if it cannot).
 
-    A variable is on a bound if it lies within BOUND_TOL of it, or (first try) if ProxSuite's
-    bound multiplier z says so (z < 0: lower, z > 0: upper); the others are solved for (KKT
+    A variable is on a bound if it lies within BOUND_TOL (then 1e-10, then 0) of it, or (first
+    try) if ProxSuite's bound multiplier z says so (z < 0: lower, z > 0: upper); the others are solved for (KKT
     Newton for a QP or the cubic, minimum-norm correction for an LP). A variable that the
     solve pushes past a bound is fixed on it and the solve repeated. A result is kept if its
     residual is round-off and it does not raise the objective (else the active set was wrong).
     """
-    at_lb = x <= p.lb + BOUND_TOL
-    at_ub = x >= p.ub - BOUND_TOL
-    candidates = [(at_lb, at_ub)]
+    # a degenerate vertex may need a variable within BOUND_TOL of its bound: tighter tries
+    candidates = [(x <= p.lb + tol, x >= p.ub - tol) for tol in (BOUND_TOL, 1e-10, 0.0)]
+    at_lb, at_ub = candidates[0]
     if z is not None and len(z) == len(x):
         nearer_lb = x - p.lb <= p.ub - x
-        candidates.insert(0, (at_lb | ((z < -MULTIPLIER_TOL) & nearer_lb),
-                              at_ub | ((z > MULTIPLIER_TOL) & ~nearer_lb)))
+        by_z = ((z < -MULTIPLIER_TOL) & nearer_lb, (z > MULTIPLIER_TOL) & ~nearer_lb)
+        # the multipliers alone name the basis of a degenerate vertex (basic variables may
+        # sit on a bound); with the distances they catch what the multipliers miss
+        candidates[:0] = [(at_lb | by_z[0], at_ub | by_z[1]), by_z]
     strict = 1e-12 * max(1.0, np.max(np.abs(p.b)))
     reference = objective(p, np.clip(x, p.lb, p.ub))  # x is within EPS_ABS of the box
     limit = reference + OBJECTIVE_TOL * max(1.0, abs(reference))
@@ -288,18 +298,61 @@ def _solve_free(p: QPData, y: np.ndarray, free: np.ndarray, quadratic: bool) -> 
 def kkt_violation(p: QPData, x: np.ndarray) -> float:
     """Largest violation of the KKT conditions at x (relative to the largest gradient entry).
 
-    Multipliers of A x = b by least squares on the free variables; bound multipliers are the
-    rest of the gradient, which must be >= 0 at a lower bound and <= 0 at an upper bound.
+    Multipliers y of A x = b make the reduced gradient z = grad + A'y zero on the free
+    variables, >= 0 at a lower bound and <= 0 at an upper bound. Least squares on the free
+    variables gives them when they are unique; when fewer variables are free than there are
+    equations they are not, and a small LP looks for signs-respecting ones.
     """
     grad = p.c + p.H @ x
     if p.cubic is not None:
         grad = grad + 3.0 * p.cubic * x**2
     at_lb = x <= p.lb + BOUND_TOL
-    at_ub = x >= p.ub - BOUND_TOL
+    at_ub = (x >= p.ub - BOUND_TOL) & ~at_lb
     free = ~(at_lb | at_ub)
-    y = np.linalg.lstsq(p.A[:, free].T, -grad[free], rcond=None)[0] if free.any() \
-        else np.linalg.lstsq(p.A.T, -grad, rcond=None)[0]
-    z = grad + p.A.T @ y
-    violation = np.concatenate([np.abs(z[free]), np.maximum(-z[at_lb], 0.0),
-                                np.maximum(z[at_ub], 0.0), [np.max(np.abs(p.A @ x - p.b))]])
-    return float(violation.max() / max(np.max(np.abs(grad)), 1e-12))
+    scale = max(np.max(np.abs(grad)), 1e-12)
+    primal = np.max(np.abs(p.A @ x - p.b)) / max(1.0, np.max(np.abs(p.b)))  # rows ~ 1
+
+    def violation(y: np.ndarray) -> float:
+        z = grad + p.A.T @ y
+        return float(max(np.max(np.abs(z[free]), initial=0.0),
+                         np.max(-z[at_lb], initial=0.0), np.max(z[at_ub], initial=0.0)))
+
+    rows = p.A[:, free].T if free.any() else p.A.T
+    y = np.linalg.lstsq(rows, -(grad[free] if free.any() else grad), rcond=None)[0]
+    best = violation(y) / scale
+    if best > KKT_TOL and free.sum() < p.A.shape[0]:
+        best = min(best, _kkt_lp(p, grad, free, at_lb, at_ub) / scale)
+    return float(max(best, primal))
+
+
+def _kkt_lp(p: QPData, grad: np.ndarray, free, at_lb, at_ub) -> float:
+    """min t over multipliers y: |z_free| <= t, z_lb >= -t, z_ub <= t (z = grad + A'y)."""
+    from scipy.optimize import linprog
+
+    m = p.A.shape[0]
+    At = p.A.T
+    blocks, rhs = [], []
+    for mask, signs in ((free, (1, -1)), (at_lb, (-1,)), (at_ub, (1,))):
+        for sign in signs:
+            if mask.any():  # sign * z_i <= t
+                blocks.append(np.hstack([sign * At[mask], -np.ones((mask.sum(), 1))]))
+                rhs.append(-sign * grad[mask])
+    res = linprog(np.r_[np.zeros(m), 1.0], A_ub=np.vstack(blocks), b_ub=np.concatenate(rhs),
+                  bounds=[(None, None)] * m + [(0, None)], method="highs")
+    return float(res.x[-1]) if res.status == 0 else float("inf")
+
+
+def highs_fallback(p: QPData, failed: SolverOutput) -> SolverOutput:
+    """Solve an LP with HiGHS (scipy) when ProxSuite did not reach a polished vertex, then
+    polish that vertex. Keeps ProxSuite's status if HiGHS finds no solution either."""
+    from scipy.optimize import linprog
+
+    res = linprog(p.c, A_eq=p.A, b_eq=p.b, bounds=np.column_stack([p.lb, p.ub]),
+                  method="highs")
+    if res.status != 0:
+        status = "primal_infeasible" if res.status == 2 else failed.status
+        return SolverOutput(failed.x, status, failed.iterations, False, failed.z)
+    z = -(res.lower.marginals + res.upper.marginals)  # ProxSuite's sign: < 0 at a lower bound
+    x = polish(p, res.x, z)
+    return SolverOutput(x if x is not None else np.clip(res.x, p.lb, p.ub), "solved",
+                        failed.iterations, x is not None, z)
