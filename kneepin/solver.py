@@ -201,10 +201,12 @@ def polish(p: QPData, x: np.ndarray, z: np.ndarray | None = None) -> np.ndarray 
     """Refine x on its active set so that A x = b holds to round-off (None if it cannot).
 
     A variable is on a bound if it lies within BOUND_TOL (then 1e-10, then 0) of it, or (first
-    try) if ProxSuite's bound multiplier z says so (z < 0: lower, z > 0: upper); the others are solved for (KKT
-    Newton for a QP or the cubic, minimum-norm correction for an LP). A variable that the
-    solve pushes past a bound is fixed on it and the solve repeated. A result is kept if its
-    residual is round-off and it does not raise the objective (else the active set was wrong).
+    tries) if the bound multiplier z says so (z < 0: lower, z > 0: upper); the others are
+    solved for (KKT Newton for a QP or the cubic, minimum-norm correction for an LP); for
+    an LP, a last try frees a basis: the columns of smallest |z| that span A's rows. A
+    variable that the solve pushes past a bound is fixed on it and the solve repeated. A
+    result is kept if its residual is round-off and it does not raise the objective (else the
+    active set was wrong).
     """
     # a degenerate vertex may need a variable within BOUND_TOL of its bound: tighter tries
     candidates = [(x <= p.lb + tol, x >= p.ub - tol) for tol in (BOUND_TOL, 1e-10, 0.0)]
@@ -215,6 +217,8 @@ def polish(p: QPData, x: np.ndarray, z: np.ndarray | None = None) -> np.ndarray 
         # the multipliers alone name the basis of a degenerate vertex (basic variables may
         # sit on a bound); with the distances they catch what the multipliers miss
         candidates[:0] = [(at_lb | by_z[0], at_ub | by_z[1]), by_z]
+    if z is not None and len(z) == len(x) and not (p.cubic is not None or np.any(p.H)):
+        candidates.append(_basis(p, x, z))
     strict = 1e-12 * max(1.0, np.max(np.abs(p.b)))
     reference = objective(p, np.clip(x, p.lb, p.ub))  # x is within EPS_ABS of the box
     limit = reference + OBJECTIVE_TOL * max(1.0, abs(reference))
@@ -224,6 +228,22 @@ def polish(p: QPData, x: np.ndarray, z: np.ndarray | None = None) -> np.ndarray 
                 and objective(p, y) <= limit:
             return y
     return None
+
+
+def _basis(p: QPData, x: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds of a degenerate LP vertex: free the columns of smallest |z| (the basic ones have
+    zero reduced cost) until they span A's rows; the rest go to their nearer bound."""
+    free = np.zeros(len(x), bool)
+    rank = 0
+    for i in np.argsort(np.abs(z), kind="stable"):
+        trial = free.copy()
+        trial[i] = True
+        if np.linalg.matrix_rank(p.A[:, trial]) > rank:
+            free, rank = trial, rank + 1
+            if rank == p.A.shape[0]:
+                break
+    nearer_lb = x - p.lb <= p.ub - x
+    return ~free & nearer_lb, ~free & ~nearer_lb
 
 
 def active_set_solve(p: QPData, at_lb: np.ndarray, at_ub: np.ndarray,
@@ -348,7 +368,8 @@ def highs_fallback(p: QPData, failed: SolverOutput) -> SolverOutput:
     from scipy.optimize import linprog
 
     res = linprog(p.c, A_eq=p.A, b_eq=p.b, bounds=np.column_stack([p.lb, p.ub]),
-                  method="highs")
+                  method="highs", options={"primal_feasibility_tolerance": 1e-10,
+                                           "dual_feasibility_tolerance": 1e-10})
     if res.status != 0:
         status = "primal_infeasible" if res.status == 2 else failed.status
         return SolverOutput(failed.x, status, failed.iterations, False, failed.z)
