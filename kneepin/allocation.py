@@ -191,6 +191,10 @@ def build_problem(muscles: MuscleSet, geometry: MuscleGeometry, wrench: KneeWren
     max_force = sigma * pcsa
     if criterion.uses_activation:
         scale, offset = hill_capacity(muscles, geometry, np.zeros(3) if v is None else v)
+        # Kaufman et al. 1991: the Hill muscle's maximum force is sigma_i A_i, so the table's
+        # F0 (= sigma A at the default sigma) follows sigma
+        table_f0 = np.array([muscles.parameters[m].max_isometric_force_n for m in MUSCLE_NAMES])
+        scale, offset = scale * (max_force / table_f0), offset * (max_force / table_f0)
         scale = np.maximum(scale, 1e-9 * max_force)  # a muscle at zero capacity stays bounded
     else:
         scale, offset = max_force, np.zeros_like(max_force)

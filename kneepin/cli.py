@@ -1,8 +1,9 @@
 """The ``kneepin`` command.
 
     kneepin info [--flexion DEG] [--posture seated|supine|standing] [--json]
-    kneepin isometric --out DIR        kneepin isokinetic --out DIR
+    kneepin isometric --out DIR        kneepin isokinetic --out DIR [--trial FILE]
     kneepin study --out DIR            (both exercises, all criteria, 3-D and sagittal)
+    kneepin view [--results DIR/isokinetic.csv] [--criteria J1,J4] [--export FILE.html]
 
 Run ``kneepin COMMAND --help`` for the options of each command.
 """
@@ -109,12 +110,9 @@ def build_parser() -> argparse.ArgumentParser:
                       help="maximum muscle stress [Pa] (default %(default).3g)")
     info.add_argument("--json", action="store_true", help="print one JSON object")
     info.set_defaults(func=cmd_info)
-    try:
-        from kneepin.study import add_study_commands
-    except ImportError:  # the study module is optional while it is being written
-        add_study_commands = None
-    if add_study_commands is not None:
-        add_study_commands(sub)
+    from kneepin.study import add_study_commands
+
+    add_study_commands(sub)
     return parser
 
 

@@ -226,6 +226,15 @@ class MuscleSet:
         """Patellar tendon angle to the tibial long axis (positive anterior) [rad]."""
         return float(self._tendon_angle(flexion_rad))
 
+    def moving_point_in_tibia(self, frame: str, flexion_rad: float) -> np.ndarray:
+        """Position of a moving path point at a flexion, in the tibia frame [m], shape (3,).
+
+        Args:
+            frame: the point's frame (a path point with ``moving`` set).
+            flexion_rad: knee flexion [rad].
+        """
+        return self._moving[frame](flexion_rad)
+
     # ------------------------------------------------------------------ geometry
     def geometry(self, q: np.ndarray) -> MuscleGeometry:
         """Muscle geometry at q = [flexion, varus, rotation] [rad].
@@ -275,8 +284,7 @@ class MuscleSet:
         positions, jacobians = [], []
         for p in active:
             if p.moving:
-                local = self._moving[p.frame](q[0])
-                pos = tibia.act(local)
+                pos = tibia.act(self.moving_point_in_tibia(p.frame, q[0]))
             else:
                 pos = data.oMf[self._frame_ids[p.frame]].translation.copy()
             jac = np.zeros((3, 3))

@@ -19,10 +19,10 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import linprog, minimize
 
-from kneepin.allocation import Sample, build_problem, solve_problem, solve_trial
+from kneepin.allocation import Sample, build_problem, hill_capacity, solve_problem, solve_trial
 from kneepin.dynamics import ExternalLoad, knee_wrench
 from kneepin.exceptions import InputError, UnknownName
-from kneepin.muscles import MUSCLE_NAMES
+from kneepin.muscles import DEFAULT_MAX_STRESS_PA, MUSCLE_NAMES
 
 ANGLES_DEG = (0, 20, 40, 60, 80, 100)
 EXTENSION_NM = 48.0  # the isometric task: muscles hold a 48 N m flexing load
@@ -863,3 +863,19 @@ def test_trial_dataframe(knee, muscles):
         assert list(part.phase) == ["a", "b", "c"]
         assert list(part.iterations) == [r.iterations for r in rows]
         assert (part.iterations >= 0).all()  # 0: solved on the previous sample's active set
+
+
+def test_hill_capacity_follows_sigma(knee, muscles):
+    """J4's maximum force is sigma A (Kaufman et al. 1991): doubling sigma doubles the
+    active and passive capacities, and the default sigma reproduces the table's F0."""
+    q = np.deg2rad([60.0, 0.0, 0.0])
+    g = muscles.geometry(q)
+    wrench = knee_wrench(knee, q)
+    base = build_problem(muscles, g, wrench, "J4", "3d")
+    double = build_problem(muscles, g, wrench, "J4", "3d",
+                           max_stress_pa=2 * DEFAULT_MAX_STRESS_PA)
+    np.testing.assert_allclose(double.scale_n, 2 * base.scale_n, rtol=1e-12)
+    np.testing.assert_allclose(double.offset_n, 2 * base.offset_n, rtol=1e-12)
+    active, passive = hill_capacity(muscles, g, np.zeros(3))
+    np.testing.assert_allclose(base.scale_n, np.maximum(active, 1e-9 * base.max_force_n),
+                               rtol=1e-6)
