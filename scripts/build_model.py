@@ -318,6 +318,18 @@ def revolute_xml(name: str, parent: str, child: str, xyz, axis, lower_deg, upper
             "  </joint>\n")
 
 
+def rotation_chain(parent: str, child: str, origin, joints) -> list[str]:
+    """Revolute joints in sequence through one point, joined by massless links
+    (``<joint>_link``): URDF's way of writing a spherical joint in a chosen order."""
+    out, links = [], [parent] + [f"{name}_link" for name, *_ in joints[:-1]] + [child]
+    for k, (name, axis, lower_deg, upper_deg) in enumerate(joints):
+        out.append(revolute_xml(name, links[k], links[k + 1], origin if k == 0 else [0, 0, 0],
+                                axis, lower_deg, upper_deg))
+        if k < len(joints) - 1:
+            out.append(f'  <link name="{links[k + 1]}"/>\n')
+    return out
+
+
 def fixed_xml(name: str, parent: str, child: str, xyz) -> str:
     return (f'  <joint name="{name}" type="fixed">\n    <parent link="{parent}"/>\n'
             f'    <child link="{child}"/>\n    <origin xyz="{fmt(xyz)}" rpy="0 0 0"/>\n'
@@ -337,24 +349,17 @@ def build_urdf(b: Builder, path_rows: list[dict[str, object]]) -> str:
            "     converted and transformed (see urdf/README.md). -->\n",
            '<robot name="kneepin_knee_r">\n',
            '  <link name="pelvis"/>\n',
-           revolute_xml("hip_flexion", "pelvis", "hip_flexion_link", hip, [0, 0, 1], -120, 120),
-           '  <link name="hip_flexion_link"/>\n',
-           revolute_xml("hip_adduction", "hip_flexion_link", "hip_adduction_link", [0, 0, 0],
-                        [1, 0, 0], -120, 120),
-           '  <link name="hip_adduction_link"/>\n',
-           revolute_xml("hip_rotation", "hip_adduction_link", "femur", [0, 0, 0], [0, 1, 0],
-                        -120, 120),
+           *rotation_chain("pelvis", "femur", hip,
+                           [("hip_flexion", [0, 0, 1], -120, 120),
+                            ("hip_adduction", [1, 0, 0], -120, 120),
+                            ("hip_rotation", [0, 1, 0], -120, 120)]),
            '  <link name="femur">\n', visual_xml("gait2392_femur_r.stl", np.zeros(3), bone),
            "  </link>\n",
            # flexion: positive bends the knee, i.e. rotation about -z (medial) for a right knee
-           revolute_xml("knee_flexion", "femur", "knee_flexion_link", b.knee_centre_in_femur,
-                        [0, 0, -1], -10, 120),
-           '  <link name="knee_flexion_link"/>\n',
-           revolute_xml("knee_varus", "knee_flexion_link", "knee_varus_link", [0, 0, 0],
-                        [1, 0, 0], -15, 15),
-           '  <link name="knee_varus_link"/>\n',
-           revolute_xml("knee_rotation", "knee_varus_link", "tibia", [0, 0, 0], [0, 1, 0],
-                        -40, 40),
+           *rotation_chain("femur", "tibia", b.knee_centre_in_femur,
+                           [("knee_flexion", [0, 0, -1], -10, 120),
+                            ("knee_varus", [1, 0, 0], -15, 15),
+                            ("knee_rotation", [0, 1, 0], -40, 40)]),
            '  <link name="tibia">\n', inertial_xml(shank),
            visual_xml("gait2392_tibia_r.stl", -k_g, bone),
            visual_xml("gait2392_fibula_r.stl", -k_g, bone), "  </link>\n",

@@ -96,3 +96,21 @@ def test_malformed_urdf(tmp_path):
     with pytest.raises(ModelFileError, match=r"Pinocchio cannot load .*bad.urdf: "
                                              r".*not contain a valid URDF"):
         load_knee_model(urdf_path=bad)
+
+
+def test_build_script_regenerates_the_shipped_model(tmp_path):
+    """scripts/build_model.py turns urdf/source into exactly the shipped URDF and tables."""
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    if not (root / "scripts" / "build_model.py").is_file():
+        pytest.skip("the build script is part of the source tree, not of the wheel")
+    shutil.copytree(root / "urdf" / "meshes", tmp_path / "meshes")
+    done = subprocess.run([sys.executable, str(root / "scripts" / "build_model.py"),
+                           "--source", str(root / "urdf" / "source"), "--out", str(tmp_path)],
+                          capture_output=True, text=True, check=True)
+    assert "knee centre in Gait2392 tibia frame [m]: 0.00600000005 -0.0298874993" in done.stdout
+    for name in ("knee_r.urdf", "muscle_paths.csv", "muscle_parameters.csv",
+                 "moving_points.csv", "patellar_tendon.csv"):
+        assert (tmp_path / name).read_text() == (root / "urdf" / name).read_text(), name
