@@ -237,7 +237,7 @@ def _solver_form(A_u: np.ndarray, b: np.ndarray, terms, reserves: bool) -> QPDat
         c = np.concatenate([np.zeros(n), c[n:], np.zeros(n), [1.0]])
         lb = np.concatenate([lb, np.zeros(n + 1)])
         ub = np.concatenate([ub, np.ones(n + 1)])
-    return QPData(H=H, c=c, A=A, b=b, lb=lb, ub=ub, cubic=cubic)
+    return QPData(H=H, c=c, A=A, b=b, lb=lb, ub=ub, cubic=cubic, row_scale=row_scale)
 
 
 def shortfall(problem: AllocationProblem, solver: ProxSuiteSolver) -> np.ndarray:
@@ -245,9 +245,7 @@ def shortfall(problem: AllocationProblem, solver: ProxSuiteSolver) -> np.ndarray
     balance [N m], (3,): an LP with slack torques on the balanced rows."""
     p = problem.qp
     n, m = problem.n_muscles, len(problem.rows)
-    row_scale = np.max(np.abs(problem.moment_arms_m[list(problem.rows)] * problem.scale_n),
-                       axis=1)
-    slack = np.diag(1.0 / row_scale)  # the rows are scaled; the slacks are in N m
+    slack = np.diag(1.0 / p.row_scale)  # the rows are scaled; the slacks are in N m
     lp = QPData(H=np.zeros((n + 2 * m, n + 2 * m)),
                 c=np.concatenate([np.zeros(n), np.ones(2 * m)]),
                 A=np.hstack([p.A[:m, :n], slack, -slack]), b=p.b[:m], lb=np.zeros(n + 2 * m),
@@ -280,7 +278,9 @@ def solve_problem(problem: AllocationProblem,
             status = "infeasible"
     activations = out.x[: problem.n_muscles].copy() if problem.criterion.uses_activation \
         else None
-    if status != "solved":  # no answer rather than a wrong one
+    if status == "solved" and np.max(np.abs(reserve)) > FEASIBILITY_TOL_NM:
+        status = "reserves"  # solved only with the reserve actuators' help
+    if status not in ("solved", "reserves"):  # no answer rather than a wrong one
         forces, residual = np.full_like(forces, np.nan), np.full(3, np.nan)
         activations = None if activations is None else np.full_like(activations, np.nan)
     norms = np.linalg.norm(problem.geometry.moments_in_tibia, axis=0)

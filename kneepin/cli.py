@@ -84,6 +84,9 @@ def _print_info(info: dict) -> None:
 
 
 def cmd_info(args: argparse.Namespace) -> int:
+    from kneepin.allocation import check_max_stress
+
+    check_max_stress(args.sigma)
     info = _model_info(args.flexion, args.posture, args.sigma)
     if args.json:
         print(json.dumps(info))
@@ -104,7 +107,9 @@ def build_parser() -> argparse.ArgumentParser:
                           "their parameters and moment arms at one flexion angle.")
     info.add_argument("--flexion", type=float, default=0.0, metavar="DEG",
                       help="knee flexion angle for the moment arms [deg] (default 0)")
-    info.add_argument("--posture", default="seated", choices=["seated", "supine", "standing"],
+    from kneepin.model import POSTURES
+
+    info.add_argument("--posture", default="seated", choices=list(POSTURES),
                       help="hip posture and gravity (default seated)")
     info.add_argument("--sigma", type=float, default=DEFAULT_MAX_STRESS_PA, metavar="PA",
                       help="maximum muscle stress [Pa] (default %(default).3g)")

@@ -15,7 +15,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
+from kneepin.exceptions import InputError
 from kneepin.model import KneeModel, check_vector
+
+MAX_LOAD_DISTANCE_M = 2.0  # a load further from the knee is a unit mistake (mm for m)
 
 
 @dataclass(frozen=True)
@@ -39,6 +42,11 @@ class ExternalLoad:
         object.__setattr__(self, "force_n", check_vector(self.force_n, "load force_n"))
         object.__setattr__(self, "point_m", check_vector(self.point_m, "load point_m"))
         object.__setattr__(self, "moment_nm", check_vector(self.moment_nm, "load moment_nm"))
+        distance = float(np.linalg.norm(self.point_m))
+        if distance > MAX_LOAD_DISTANCE_M:
+            raise InputError(f"load point_m is {distance:.3g} m from the knee centre; it must be "
+                             f"within {MAX_LOAD_DISTANCE_M} m (positions are in metres, a shank "
+                             "is about 0.4 m long)")
 
     def moment_about_knee_centre(self) -> np.ndarray:
         """Moment of the load about the knee centre [N m], tibia frame."""

@@ -43,16 +43,20 @@ def compare_with_emg(time_s: np.ndarray, forces: pd.DataFrame, emg_time_s: np.nd
                      envelopes: pd.DataFrame, threshold: float = ON_THRESHOLD) -> EmgComparison:
     """Compare on/off timing of predicted forces (columns = muscles) with EMG envelopes.
 
+    Samples with an unsolved (NaN) force are left out of the comparison.
+
     Raises:
         InputError: the EMG does not cover the trial's time span.
     """
     if emg_time_s[0] > time_s[0] + 1e-9 or emg_time_s[-1] < time_s[-1] - 1e-9:
         raise InputError(f"EMG covers {emg_time_s[0]:.3f}-{emg_time_s[-1]:.3f} s but the trial "
                          f"spans {time_s[0]:.3f}-{time_s[-1]:.3f} s")
+    solved = ~forces.isna().any(axis=1).to_numpy()  # unsolved samples (NaN) are left out
+    time_s = np.asarray(time_s)[solved]
     predicted_on, emg_on, scores = {}, {}, {}
     for name in envelopes.columns:
         emg = np.interp(time_s, emg_time_s, envelopes[name].to_numpy(float))
-        predicted_on[name] = on_off(forces[name].to_numpy(float), threshold)
+        predicted_on[name] = on_off(forces[name].to_numpy(float)[solved], threshold)
         emg_on[name] = on_off(emg, threshold)
         scores[name] = float(np.mean(predicted_on[name] == emg_on[name]))
-    return EmgComparison(np.asarray(time_s), predicted_on, emg_on, scores)
+    return EmgComparison(time_s, predicted_on, emg_on, scores)

@@ -50,6 +50,3 @@ class JointLimitError(InputError):
 class DataFileError(KneepinError, ValueError):
     """A user data file (trial, EMG) is malformed: names the file, the column and the row."""
 
-
-class InfeasibleLoad(KneepinError):
-    """The muscles cannot balance the knee moments within their force bounds."""

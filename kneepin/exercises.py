@@ -13,12 +13,13 @@ deceleration ramps; secondary rotations coupled to flexion from the Rajagopal 20
 knee centre on the anterior shin, its force perpendicular to the dynamometer arm (which turns
 about the flexion axis only), so its components in the tibia frame follow from the 3-D
 kinematics. Torque curves: shapes peaking at 55 deg (extension) and 40 deg (flexion) of
-flexion (literature.md: 38-49 deg and 37-46 deg), building up and fading with the
-dynamometer's speed in the 0.1 s ramps; peaks 120 N m (extension, 1.5 N m/kg) and 60 N m
-(flexion), below the 2.5-3.5 and 1-1.6 N m/kg isometric strengths of adult men (Sarabon 2021,
-literature.md) because the generic Gait2392 muscles must hold them with every criterion:
-J1-J3 hold every sample; J4's Hill capacities cannot hold the leg near 90-100 deg (see the
-study report), whatever the effort.
+flexion (urdf/source/literature.md: 38-49 deg and 37-46 deg), building up and fading with
+the dynamometer's speed in the 0.1 s ramps; peaks 120 N m (extension, 1.5 N m/kg) and
+60 N m (flexion), below the 2.5-3.5 and 1-1.6 N m/kg isometric strengths of adult men
+(Sarabon 2021, urdf/source/literature.md), because the generic Gait2392 muscles must hold
+them: J1-J3 hold every sample; J4's Hill capacities cannot hold the leg near 90-100 deg
+whatever the effort (passive quadriceps tension exceeds what the flexors, with their small
+moment arms about the tibial-spine knee centre, can produce; see the study report).
 Velocities and accelerations come from the angles by smoothing splines with generalized
 cross-validation (Woltring 1986; :func:`scipy.interpolate.make_smoothing_spline`).
 """
@@ -33,7 +34,7 @@ from scipy.interpolate import PchipInterpolator, make_smoothing_spline
 
 from kneepin.allocation import Sample
 from kneepin.dynamics import ExternalLoad, knee_wrench
-from kneepin.exceptions import InputError
+from kneepin.exceptions import InputError, JointLimitError
 from kneepin.io import TrialData
 from kneepin.model import KneeModel, data_dir
 
@@ -170,8 +171,19 @@ def generated_isokinetic_trial(knee: KneeModel, extension_peak_nm: float = 120.0
 
 
 def trial_samples(knee: KneeModel, trial: TrialData) -> list[Sample]:
-    """Samples with q, v, a from the smoothed angles (as for measured data)."""
+    """Samples with q, v, a from the smoothed angles (as for measured data).
+
+    Raises:
+        JointLimitError: a measured angle outside the joint limits (names the sample).
+    """
+    for i, qi in enumerate(trial.q_rad):
+        try:
+            knee.check_q(qi)
+        except JointLimitError as err:
+            raise JointLimitError(f"{trial.source or 'trial'}, sample {i} (t = "
+                                  f"{trial.time_s[i]:.3f} s): {err}") from err
     q, v, a = smoothed_derivatives(trial.time_s, trial.q_rad)
+    # the smoothing spline may overshoot a limit reached by the data by a hair
     q = np.clip(q, knee.lower_limits, knee.upper_limits)
     return [Sample(float(trial.time_s[i]), q[i], v[i], a[i],
                    (ExternalLoad(trial.load_force_n[i], trial.load_point_m[i],

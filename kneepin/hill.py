@@ -1,4 +1,4 @@
-"""Rigid-tendon Hill-type muscle model with the De Groote et al. (2016) curves.
+"""Rigid-tendon Hill-type muscle model: Thelen (2003) or De Groote et al. (2016) curves.
 
 The normalized curves are those of De Groote, Kinney, Rao & Fregly (2016), "Evaluation of
 direct collocation optimal control problem formulations for solving the muscle redundancy

@@ -387,8 +387,8 @@ def write_sto(df: pd.DataFrame, path: str | Path, force: bool = False,
 
     The first column, ``time``, is ``df["time_s"]``. Text columns (``criterion``, ``planes``,
     ``status``, ``moment``, ``phase``...) and booleans cannot go into a .sto and are left out.
-    The header says ``inDegrees=no``; column names and values are written as they are, so
-    a ``*_deg`` column stays in degrees.
+    The header says ``inDegrees=no``: every ``*_deg`` column is written in radians, renamed
+    ``*_rad``; the other columns are written as they are.
 
     Args:
         df: the table, with a ``time_s`` column [s].
@@ -404,6 +404,10 @@ def write_sto(df: pd.DataFrame, path: str | Path, force: bool = False,
         raise InputError("write_sto needs a 'time_s' column; the table has: "
                          + ", ".join(map(str, df.columns)))
     numeric = df.select_dtypes(include="number").drop(columns="time_s", errors="ignore")
+    degrees = [c for c in numeric.columns if str(c).endswith("_deg")]
+    numeric = numeric.copy()
+    numeric[degrees] = np.deg2rad(numeric[degrees])
+    numeric = numeric.rename(columns={c: str(c)[: -len("_deg")] + "_rad" for c in degrees})
     table = pd.concat([df["time_s"].rename("time"), numeric], axis=1)
     path = _writable(path, force)
     header = [name, "version=1", f"nRows={len(table)}", f"nColumns={len(table.columns)}",

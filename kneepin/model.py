@@ -226,8 +226,11 @@ def load_knee_model(posture: str | Posture = "seated", urdf_path: str | Path | N
     Raises:
         ModelFileError: the URDF cannot be read, lacks a joint or a mesh is missing.
         UnknownName: unknown posture name.
+        InputError: a body mass that is not a positive number.
     """
     posture = resolve_posture(posture)
+    if not (np.isfinite(body_mass_kg) and body_mass_kg > 0):
+        raise InputError(f"body_mass_kg must be a positive number, got {body_mass_kg}")
     urdf_path = Path(urdf_path) if urdf_path is not None else data_dir() / URDF_NAME
     if not urdf_path.is_file():
         raise ModelFileError(f"URDF not found: {urdf_path}")

@@ -30,7 +30,7 @@ import numpy as np
 from scipy.interpolate import CubicSpline, PchipInterpolator
 
 from kneepin.exceptions import FrameNotFound, ModelFileError, UnknownName
-from kneepin.model import KneeModel, data_dir
+from kneepin.model import KneeModel
 
 MUSCLE_NAMES = ("QUAD", "TFL", "SAR", "GRA", "SM", "ST", "BFLH", "BFSH", "GASM", "GASL")
 QUAD_HEAD_NAMES = ("RF", "VM", "VI", "VL")
@@ -131,7 +131,8 @@ class MuscleSet:
     Args:
         knee: the knee model whose frames carry the path points.
         folder: the folder of ``muscle_paths.csv``, ``muscle_parameters.csv``,
-            ``moving_points.csv`` and ``patellar_tendon.csv`` (default: the shipped model).
+            ``moving_points.csv`` and ``patellar_tendon.csv`` (default: the folder of the
+            knee's URDF, so that another subject's model brings its own tables).
 
     Raises:
         ModelFileError: a table is missing or inconsistent.
@@ -139,7 +140,7 @@ class MuscleSet:
     """
 
     def __init__(self, knee: KneeModel, folder: str | Path | None = None) -> None:
-        folder = Path(folder) if folder is not None else data_dir()
+        folder = Path(folder) if folder is not None else knee.urdf_path.parent
         self.knee = knee
         self.parameters = self._read_parameters(folder / "muscle_parameters.csv")
         self.paths = self._read_paths(folder / "muscle_paths.csv")
@@ -260,7 +261,7 @@ class MuscleSet:
             lengths[i], path_arms[:, i], r_w, tau_w = self._path(name, q, axes_world)
             points[:, i] = rotation.T @ (r_w - centre)
             directions[:, i] = rotation.T @ tau_w
-        points[:, 0] = self._tibia_position("QUAD_1")
+        points[:, 0] = self._tibia_position(self.paths["QUAD"][0].frame)  # the tuberosity
         beta = self.tendon_angle_rad(q[0])
         directions[:, 0] = [np.sin(beta), np.cos(beta), 0.0]
         head = [self._path(h, q, axes_world)[:2] for h in QUAD_HEAD_NAMES]

@@ -143,12 +143,14 @@ def emg_agreement(time_s: np.ndarray, predicted_on: dict[str, np.ndarray],
     return _save(fig, folder, "emg_agreement")
 
 
-def trial_moments(time_s: np.ndarray, tau_nm: np.ndarray, folder: Path,
-                  note: str = GENERATED_NOTE) -> Path:
+def trial_moments(table: pd.DataFrame, folder: Path, note: str = GENERATED_NOTE) -> Path:
     """The trial's knee torques from inverse dynamics (flexion, varus, rotation) vs time."""
+    rows = table[(table["criterion"] == table["criterion"].iloc[0])
+                 & (table["planes"] == table["planes"].iloc[0])]
     fig, axes = plt.subplots(3, 1, figsize=(9, 6.5), sharex=True)
-    for ax, k, name in zip(axes, range(3), ("flexion", "varus", "internal rotation")):
-        ax.plot(time_s, tau_nm[:, k])
+    for ax, axis, name in zip(axes, ("flexion", "varus", "rotation"),
+                              ("flexion", "varus", "internal rotation")):
+        ax.plot(rows["time_s"], rows[f"tau_{axis}_Nm"])
         ax.set_ylabel(f"{name}\n[N m]")
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("time [s]")

@@ -27,7 +27,7 @@ def key_numbers(isometric: pd.DataFrame, isokinetic: pd.DataFrame,
     both = pd.concat(rows, ignore_index=True)
     out = {}
     for key, column, pick in (("peak quadriceps force", "QUAD", "max"),
-                              ("peak flexor co-contraction", "antagonist", "max"),
+                              ("peak antagonist co-contraction", "antagonist", "max"),
                               ("peak compression", "compression", "max"),
                               ("peak anterior shear", "ap_shear", "max"),
                               ("peak posterior shear", "ap_shear", "min")):
@@ -120,11 +120,11 @@ def study_report(isometric, isokinetic, options, trial, generated, figures, knee
     statement = finding(antagonists, bw)
     lines += ["", f"**Finding.** {statement}", ""]
     if any(c in ("J4", "J4max", "J5") for c in criteria):
-        passive = max(float(t[t["criterion"].isin(["J4", "J4max", "J5"])
-                              & (t["planes"] == "sagittal")]["antagonist_active_N"].max())
-                      for t in (isometric, isokinetic))
+        active = max(float(t[t["criterion"].isin(["J4", "J4max", "J5"])
+                             & (t["planes"] == "sagittal")]["antagonist_active_N"].max())
+                     for t in (isometric, isokinetic))
         lines += [f"For the Hill-type criteria the antagonist force includes passive tension; "
-                  f"their largest *active* sagittal antagonist force is {passive:.1f} N.", ""]
+                  f"their largest *active* sagittal antagonist force is {active:.1f} N.", ""]
     lines += ["## Samples the muscles could not hold", ""]
     for name, table in (("isometric", isometric), ("isokinetic", isokinetic)):
         reserve = table[["reserve_flexion_Nm", "reserve_varus_Nm", "reserve_rotation_Nm"]]

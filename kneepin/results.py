@@ -43,7 +43,8 @@ class AllocationResult:
         forces_n: muscle forces in MUSCLE_NAMES order [N], (10,).
         activations: Hill activations (J4/J5) (10,), else None.
         objective: the criterion's value in its physical units.
-        status: "solved", "infeasible" or the solver's failure ("max_iter", ...).
+        status: "solved"; "reserves" (solved with nonzero reserve torques: the muscles alone
+            could not); "infeasible" (no reserves); or the solver's failure ("max_iter", ...).
         iterations: ProxSuite iterations (summed over SQP steps for J3).
         residual_nm: equilibrium (b) residual, generalized forces [N m], (3,); the rows not
             balanced (sagittal) are 0.
@@ -69,7 +70,7 @@ class AllocationResult:
 
     @property
     def found(self) -> bool:
-        return self.status == "solved"
+        return self.status in ("solved", "reserves")
 
     @property
     def reaction_components_n(self) -> np.ndarray:
@@ -79,7 +80,8 @@ class AllocationResult:
     @property
     def antagonist_force_n(self) -> float:
         """Summed force of the antagonists [N]: the muscles whose flexion moment arm opposes
-        the flexion torque the muscles must produce (flexors during an extension task)."""
+        the flexion torque the muscles must actively produce (flexors during an extension
+        task; for the Hill criteria, the torque left after their passive tension)."""
         return float(self.forces_n[self._antagonists()].sum())
 
     @property
@@ -89,8 +91,11 @@ class AllocationResult:
         return float(active[self._antagonists()].sum())
 
     def _antagonists(self) -> np.ndarray:
-        required = self.problem.tau_nm[0]
-        return np.sign(self.problem.moment_arms_m[0]) == -np.sign(required)
+        # what the muscles must add to their passive tension (Hill criteria) decides which
+        # direction is agonistic: flexion torque to produce, less the passive forces' torque
+        arms = self.problem.moment_arms_m[0]
+        required = self.problem.tau_nm[0] - arms @ self.problem.offset_n
+        return np.sign(arms) == -np.sign(required)
 
 
 @dataclass(frozen=True)
@@ -106,10 +111,6 @@ class TrialResult:
     def forces_n(self, criterion: str, planes: str = "3d") -> np.ndarray:
         """Muscle forces (n_samples, 10) [N]."""
         return np.array([r.forces_n for r in self.results[(criterion, planes)]])
-
-    def reactions_n(self, criterion: str, planes: str = "3d") -> np.ndarray:
-        """[compression, ap_shear, ml_shear] per sample (n_samples, 3) [N]."""
-        return np.array([r.reaction_components_n for r in self.results[(criterion, planes)]])
 
     def infeasible_samples(self) -> list[tuple[str, str, int, float, np.ndarray]]:
         """(criterion, planes, sample index, time, shortfall) of every unsolved sample."""
@@ -154,6 +155,9 @@ class TrialResult:
                 table[f"intersegmental_force_{axis}_N"] = wrench_force[:, i]
             for i, axis in enumerate("xyz"):
                 table[f"intersegmental_moment_{axis}_Nm"] = wrench_moment[:, i]
+            tau = np.array([r.problem.tau_nm for r in rows])
+            for i, axis in enumerate(("flexion", "varus", "rotation")):
+                table[f"tau_{axis}_Nm"] = tau[:, i]
             table["status"] = [r.status for r in rows]
             table["iterations"] = [r.iterations for r in rows]
             table["residual_Nm"] = [float(np.max(np.abs(r.residual_nm))) for r in rows]

@@ -29,6 +29,8 @@ from dataclasses import dataclass
 import numpy as np
 import proxsuite
 
+from kneepin.exceptions import UnknownName
+
 EPS_ABS = 1e-9
 MAX_ITER = 10_000
 DUALITY_GAP_TOL = 1e-10  # objectives are scaled to order one
@@ -53,6 +55,7 @@ class QPData:
     lb: np.ndarray
     ub: np.ndarray
     cubic: np.ndarray | None = None
+    row_scale: np.ndarray | None = None  # equilibrium rows were divided by it (N m per unit)
 
 
 @dataclass(frozen=True)
@@ -92,7 +95,7 @@ class ProxSuiteSolver:
 
     def __init__(self, eps_abs: float = EPS_ABS, warm_start: str = "cold_previous") -> None:
         if warm_start not in self._GUESS:
-            raise ValueError(f"warm_start must be one of {', '.join(self._GUESS)}")
+            raise UnknownName("warm start", warm_start, list(self._GUESS))
         self.eps_abs = eps_abs
         self.warm_start = warm_start
         self._qps: dict[tuple[int, int], list] = {}

@@ -22,10 +22,16 @@ from kneepin.exceptions import DataFileError, UnknownName
 from kneepin.exercises import (
     generated_isokinetic_trial,
     isometric_samples,
-    smoothed_derivatives,
     trial_samples,
 )
-from kneepin.io import TrialData, read_trial, write_sto, write_table_csv, write_trial_csv
+from kneepin.io import (
+    TrialData,
+    read_emg_csv,
+    read_trial,
+    write_sto,
+    write_table_csv,
+    write_trial_csv,
+)
 from kneepin.model import POSTURES, load_knee_model
 from kneepin.muscles import DEFAULT_MAX_STRESS_PA, MUSCLE_NAMES, MuscleSet
 
@@ -66,29 +72,16 @@ def run_isometric(muscles: MuscleSet, options: StudyOptions) -> pd.DataFrame:
     return result.to_dataframe()
 
 
-def isokinetic_phases(trial: TrialData) -> list[str]:
-    """"extension" where flexion decreases, "flexion" where it increases (smoothed)."""
-    _, v, _ = smoothed_derivatives(trial.time_s, trial.q_rad)
-    phase = np.where(v[:, 0] <= 0.0, "extension", "flexion")
-    return phase.tolist()
-
-
 def run_isokinetic(muscles: MuscleSet, trial: TrialData, options: StudyOptions) -> pd.DataFrame:
+    """A trial for every criterion and planes: one table, ``phase`` = "extension" where the
+    (smoothed) flexion decreases, "flexion" where it increases."""
     samples = trial_samples(muscles.knee, trial)
+    phases = ["extension" if s.v[0] <= 0.0 else "flexion" for s in samples]
     with _progress(len(samples), "isokinetic", options.progress) as bar:
         result = solve_trial(muscles, samples, options.criteria, options.planes,
                              options.max_stress_pa, options.reserves,
-                             extra_columns={"phase": isokinetic_phases(trial)},
-                             progress=bar.update)
+                             extra_columns={"phase": phases}, progress=bar.update)
     return result.to_dataframe()
-
-
-def trial_torques(muscles: MuscleSet, trial: TrialData) -> np.ndarray:
-    """Generalized knee torques of a trial's samples [N m], (n, 3)."""
-    from kneepin.dynamics import knee_wrench
-
-    return np.array([knee_wrench(muscles.knee, s.q, s.v, s.a, s.loads).tau_nm
-                     for s in trial_samples(muscles.knee, trial)])
 
 
 def planned_files(out: Path, with_emg: bool) -> list[Path]:
@@ -117,6 +110,8 @@ def run_study(out: Path, options: StudyOptions, force: bool = False) -> dict[str
     check_output_folder(out, planned_files(out, options.emg_path is not None), force)
     knee = load_knee_model(options.posture)
     muscles = MuscleSet(knee)
+    emg_data = None if options.emg_path is None else read_emg_csv(options.emg_path,
+                                                                   MUSCLE_NAMES)
     if options.trial_path is not None:
         trial, generated = read_trial(options.trial_path), False
     else:
@@ -133,10 +128,10 @@ def run_study(out: Path, options: StudyOptions, force: bool = False) -> dict[str
                plots.isokinetic_reaction(isokinetic, out, note),
                plots.isometric_summary(isometric, out),
                plots.antagonists_3d_vs_sagittal(isometric, out),
-               plots.trial_moments(trial.time_s, trial_torques(muscles, trial), out, note)]
+               plots.trial_moments(isokinetic, out, note)]
     emg = None
-    if options.emg_path is not None:
-        emg = _emg(options.emg_path, isokinetic, out)
+    if emg_data is not None:
+        emg = _emg(emg_data, isokinetic, out)
         figures.append(out / "emg_agreement.png")
     scene_file = _scene_html(knee, muscles, isokinetic, options, out, note)
     text, numbers = study_report(isometric, isokinetic, options, trial, generated,
@@ -158,13 +153,14 @@ def _scene_html(knee, muscles, isokinetic: pd.DataFrame, options: StudyOptions, 
     return SCENE_HTML
 
 
-def _emg(path: Path, isokinetic: pd.DataFrame, out: Path):
+def _emg(emg_data, isokinetic: pd.DataFrame, out: Path):
+    """EMG vs the first criterion's forces (3-D if run, else the kinematic model run)."""
     from kneepin import plots
     from kneepin.emg import compare_with_emg
-    from kneepin.io import read_emg_csv
 
-    emg_time, envelopes = read_emg_csv(path, MUSCLE_NAMES)
-    rows = isokinetic[(isokinetic["planes"] == "3d")]
+    emg_time, envelopes = emg_data
+    planes = "3d" if (isokinetic["planes"] == "3d").any() else isokinetic["planes"].iloc[0]
+    rows = isokinetic[isokinetic["planes"] == planes]
     criterion = rows["criterion"].iloc[0]
     rows = rows[rows["criterion"] == criterion]
     comparison = compare_with_emg(rows["time_s"].to_numpy(), rows[list(MUSCLE_NAMES)].fillna(0.0),
@@ -221,10 +217,19 @@ def cmd_exercise(args: argparse.Namespace) -> int:
         table = run_isokinetic(muscles, trial, options)
     write_table_csv(table, files[0], force=True)
     write_sto(table, files[1], force=True, name=f"kneepin {name}")
-    bad = table[table["status"] != "solved"]
-    print(f"wrote {files[0]} and {files[1]}: {len(table)} rows; {len(bad)} rows not solved"
-          + ("" if options.reserves else " (use --reserves to complete them)"))
+    reserves = int((table["status"] == "reserves").sum())
+    unsolved = int((~table["status"].isin(["solved", "reserves"])).sum())
+    print(f"wrote {files[0]} and {files[1]}: {len(table)} rows; {reserves} solved only with "
+          f"reserve actuators, {unsolved} not solved"
+          + ("" if options.reserves or not unsolved else " (--reserves completes them)"))
     return 0
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 1, got {text}")
+    return value
 
 
 def _common(p: argparse.ArgumentParser, trial: bool) -> None:
@@ -321,7 +326,7 @@ def add_study_commands(sub) -> None:
                       help="one criterion, or two comma-separated to compare side by side")
     view.add_argument("--planes", default="3d", choices=list(PLANES))
     view.add_argument("--posture", default="seated", choices=list(POSTURES))
-    view.add_argument("--every", type=int, default=1, metavar="N",
+    view.add_argument("--every", type=_positive_int, default=1, metavar="N",
                       help="show every N-th sample (default 1)")
     view.add_argument("--export", type=Path, metavar="HTML",
                       help="also write a standalone HTML file of the animated scene")

@@ -324,7 +324,8 @@ def _nice_ceiling(x: float) -> float:
 
 def view(knee: KneeModel | None = None, muscles: MuscleSet | None = None,
          q: np.ndarray | None = None, zmq_url: str | None = None) -> KneeScene:
-    """Show the knee in a live meshcat viewer (for ``kneepin view``).
+    """Show the knee in a live meshcat viewer, from Python (``kneepin view`` animates a
+    results table instead, with :func:`kneepin.show.scene_from_results`).
 
     Args:
         knee: the knee model (default: the shipped model, seated).

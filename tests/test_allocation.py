@@ -367,34 +367,6 @@ EDGE_MANY = ([1.3020407984197968, -0.0776837717434643, 0.15781694619108266],
              [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.9800042565876791, 3.582214863915839e-08,
               0.2199892120565914, 0.0], "3d")  # QUAD at its bound
 
-LP_GAP_REASON = (
-    "kneepin/solver.py solve_qp(): ProxSuite stops on primal/dual residuals (eps_abs 1e-9) "
-    "without checking the duality gap (settings.check_duality_gap is False); on an LP with "
-    "a small objective (normalized J2 ~1.6e-4 for a 0.07 N m load) it stops at a point with "
-    "a 3.9e-7 gap and polish() keeps that wrong vertex (GRA+SM+GASM instead of ST alone): "
-    "J2 is 0.24 % above the optimum and the muscle pattern is wrong. Fix: enable "
-    "check_duality_gap with eps_duality_gap_abs ~1e-12, and/or check the bound multipliers' "
-    "signs after polish and re-solve")
-KKT_REASON = (
-    "kneepin/solver.py kkt_violation(): the equality multipliers are the least-squares "
-    "(minimum-norm) solution on the free variables; with fewer free variables than equations "
-    "(2 free, 3 rows: two muscles alone hold the load) they are not unique and the "
-    "minimum-norm choice violates the bound-multiplier signs (violation 0.44) although valid "
-    "multipliers exist; _solve_cubic then rejects the optimum it has reached and reports "
-    "'max_iter' with NaN forces. Fix: choose the multipliers in the null space of A_free^T "
-    "that satisfy the signs (a small LP or NNLS), as this file's kkt_violation does")
-UNPOLISHED_REASON = (
-    "kneepin/solver.py solve()/polish() on LPs whose solution has fewer free variables than "
-    "equations (a muscle at its bound or at zero Hill capacity, as in maximal efforts): "
-    "ProxSuite (H = 0) may hit MAX_ITER=10000 ('max_iter', NaN forces), or polish() returns "
-    "None (lstsq on the few free columns cannot absorb the residual, the final 'A y - b' "
-    "check rejects y) and the unpolished ProxSuite iterate is returned as 'solved': forces or "
-    "activations 1e-11..1e-9 below 0 and residuals 1e-8..8e-8 N m. The outcome also varies "
-    "with round-off (Eigen's alignment): the same load gave 'max_iter' in one process and "
-    "760 iterations in another. Fix: take the active set from ProxSuite's z, solve the "
-    "vertex system exactly (allowing fewer free variables), clip to the box; fall back to an "
-    "exact LP method (HiGHS) when ProxSuite fails")
-
 
 def failures(knee, muscles, cases):
     """check_against_oracle over (criterion, raw case) pairs; the failure messages."""
@@ -588,7 +560,7 @@ def test_overload_is_infeasible_with_its_shortfall(knee, muscles, criterion, pla
 
     reserved = solve_problem(build_problem(muscles, g, wrench, criterion, planes,
                                            reserves=True))
-    assert reserved.status == "solved"
+    assert reserved.status == "reserves"
     assert np.abs(reserved.reserve_nm).sum() == pytest.approx(l1, rel=OBJ_RTOL)
     R, tau = balanced(problem)
     rows = list(problem.rows)
@@ -610,19 +582,9 @@ def test_cubic_with_reserves_reaches_round_off_residual(knee, muscles):
         for planes in PLANES:
             result = solve_problem(build_problem(muscles, g, wrench, "J3", planes,
                                                  reserves=True))
-            assert result.status == "solved"
+            assert result.status == "reserves"
             residuals[(angle, planes)] = float(np.max(np.abs(result.residual_nm)))
     assert max(residuals.values()) <= RESIDUAL_TOL_NM, residuals
-
-
-SHORTFALL_REASON = (
-    "kneepin/allocation.py shortfall(): the L1 LP's slack columns are identity in the "
-    "row-scaled equations (A = A_u / row_scale), so it minimizes sum |s_k| / row_scale_k, "
-    "a weighted L1 that favours leaving the flexion row (largest row_scale) unbalanced; the "
-    "result is a valid but not the smallest shortfall in N m (e.g. J1 3-D, 0 deg, 400 N m: "
-    "280.1 N m vs 191.9 N m; J4 3-D isometric at 100 deg: 30.2 vs 8.8 N m) and differs from "
-    "the reserves. Fix: use slack columns np.diag(1 / row_scale) as _solver_form does for "
-    "reserves and return the slacks without multiplying by row_scale")
 
 
 @pytest.mark.parametrize("criterion, angle, extension_nm",
@@ -676,7 +638,8 @@ def test_trial_reports_infeasible_samples_and_never_raises(knee, muscles):
     with_reserves = solve_trial(muscles, samples, criteria, planes, reserves=True)
     assert with_reserves.infeasible_samples() == []
     for rows in with_reserves.results.values():
-        assert [r.status for r in rows] == ["solved"] * len(samples)
+        assert [r.status for r in rows] == ["solved", "reserves", "solved", "reserves",
+                                            "solved"]
         assert np.abs(rows[1].reserve_nm).sum() > 100.0
         assert np.all(rows[0].reserve_nm == 0.0) or np.abs(rows[0].reserve_nm).sum() < 1e-9
 

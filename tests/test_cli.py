@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import json
+import os
+import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -33,6 +36,18 @@ def test_info_text_and_bad_angle(capsys):
 
 
 def test_installed_console_script_runs():
-    done = subprocess.run([sys.executable, "-m", "kneepin", "info", "--json"],
-                          capture_output=True, text=True, check=True)
-    assert json.loads(done.stdout)["body_mass_kg"] == 80.0
+    script = shutil.which("kneepin") or str(Path(sys.executable).parent / "kneepin")
+    done = subprocess.run([script, "info", "--json"], capture_output=True, text=True,
+                          check=True)
+    info = json.loads(done.stdout)
+    assert info["body_mass_kg"] == 80.0
+    assert Path(info["urdf"]).is_file()
+
+
+@pytest.mark.skipif(os.environ.get("CI") != "true", reason="CI installs kneepin as a wheel")
+def test_ci_tests_the_installed_wheel():
+    import kneepin
+    from kneepin.model import data_dir
+
+    assert "site-packages" in kneepin.__file__
+    assert data_dir() == Path(kneepin.__file__).parent / "urdf"

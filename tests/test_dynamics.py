@@ -142,3 +142,14 @@ def test_bad_inputs(knee, kwargs, message):
 def test_bad_load():
     with pytest.raises(InputError, match=r"load force_n must be finite"):
         ExternalLoad([np.nan, 0, 0], [0, 0, 0])
+
+
+def test_load_far_from_the_knee_is_a_unit_mistake():
+    with pytest.raises(InputError, match=r"load point_m is 350 m from the knee centre; it must "
+                                         r"be within 2.0 m \(positions are in metres"):
+        ExternalLoad([1.0, 0, 0], [0.0, -350.0, 0.0])
+
+
+def test_body_mass_must_be_positive():
+    with pytest.raises(InputError, match="body_mass_kg must be a positive number, got 0"):
+        load_knee_model(body_mass_kg=0)

@@ -429,11 +429,14 @@ def results_frame() -> pd.DataFrame:
                          "status": ["solved", "solved"], "converged": [True, True]})
 
 
-def test_write_sto_keeps_numeric_columns_only(tmp_path: Path) -> None:
+def test_write_sto_keeps_numeric_columns_only_in_radians(tmp_path: Path) -> None:
     path = write_sto(results_frame(), tmp_path / "out" / "forces.sto", name="forces")
-    assert path.read_text().splitlines() == [
-        "forces", "version=1", "nRows=2", "nColumns=3", "inDegrees=no", "endheader",
-        "time\tflexion_deg\tRF_n", "0.0\t90.0\t120.5", "0.1\t80.0\t1e-12"]
+    lines = path.read_text().splitlines()
+    assert lines[:7] == ["forces", "version=1", "nRows=2", "nColumns=3", "inDegrees=no",
+                         "endheader", "time\tflexion_rad\tRF_n"]
+    rows = [[float(v) for v in line.split("\t")] for line in lines[7:]]
+    np.testing.assert_allclose(rows, [[0.0, np.pi / 2, 120.5], [0.1, np.deg2rad(80.0), 1e-12]],
+                               rtol=1e-15)
 
 
 def test_write_sto_needs_time_s(tmp_path: Path) -> None:

@@ -7,10 +7,10 @@ import pandas as pd
 import pytest
 
 from kneepin.cli import main
-from kneepin.exercises import generated_isokinetic_trial, smoothed_derivatives
+from kneepin.dynamics import knee_wrench
+from kneepin.exercises import generated_isokinetic_trial, smoothed_derivatives, trial_samples
 from kneepin.io import TrialData, write_trial_csv
 from kneepin.muscles import MUSCLE_NAMES
-from kneepin.study import trial_torques
 
 ALLOCATION_COLUMNS = (["time_s", "flexion_deg", "varus_deg", "rotation_deg", "criterion",
                        "planes"] + list(MUSCLE_NAMES) + [f"{m}_BW" for m in MUSCLE_NAMES]
@@ -116,9 +116,11 @@ def test_unknown_criterion_on_the_cli(tmp_path, capsys):
         capsys.readouterr().err
 
 
-def test_generated_trial_moments_are_smooth(knee, muscles):
+def test_generated_trial_moments_are_smooth(knee, study_dir):
     trial = generated_isokinetic_trial(knee)
-    tau = trial_torques(muscles, trial)
+    tau = np.array([knee_wrench(knee, s.q, s.v, s.a, s.loads).tau_nm
+                    for s in trial_samples(knee, trial)])
+    assert (study_dir / "isokinetic_trial_moments.png").stat().st_size > 10_000  # plotted
     span = np.ptp(tau[:, 0])
     assert np.max(np.abs(np.diff(tau[:, 0]))) < 0.08 * span  # no jumps (10 ms samples)
     assert np.max(np.abs(np.diff(tau[:, 0], 2))) < 0.03 * span
@@ -148,3 +150,35 @@ def test_view_bad_inputs(study_dir, tmp_path, capsys):
     table.to_csv(mismatched, index=False)
     assert main(["view", "--results", str(mismatched), "--serve-seconds", "0"]) == 2
     assert "does not match the model: missing columns GASL" in capsys.readouterr().err
+
+
+def test_trial_outside_the_joint_limits_is_named(tmp_path, short_trial, capsys):
+    _, trial = short_trial
+    q = trial.q_rad.copy()
+    q[3, 0] = np.deg2rad(140.0)
+    bad = tmp_path / "too_far.csv"
+    write_trial_csv(TrialData(trial.time_s, q, trial.load_force_n, trial.load_point_m,
+                              trial.load_moment_nm), bad)
+    assert main(["isokinetic", "--out", str(tmp_path / "o"), "--trial", str(bad),
+                 "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "too_far.csv, sample 3 (t = " in err
+    assert "(flexion) = 140.00 deg is outside the joint limits [-10.0, 120.0] deg" in err
+
+
+def test_sagittal_only_study_with_emg(tmp_path, short_trial):
+    emg = tmp_path / "emg.csv"
+    t = np.linspace(0.0, short_trial[1].time_s[-1], 50)
+    pd.DataFrame({"time_s": t, "QUAD": np.ones_like(t)}).to_csv(emg, index=False)
+    out = tmp_path / "s"
+    assert main(["study", "--out", str(out), "--trial", str(short_trial[0]), "--criteria",
+                 "J1", "--planes", "sagittal", "--emg", str(emg), "--quiet"]) == 0
+    assert "* QUAD:" in (out / "report.md").read_text()
+
+
+def test_bad_numbers_on_the_cli(capsys):
+    assert main(["info", "--sigma", "-1"]) == 2
+    assert "max_stress_pa must be finite and > 0 for every muscle" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["view", "--every", "0", "--serve-seconds", "0"])
+    assert "must be a whole number >= 1, got 0" in capsys.readouterr().err
