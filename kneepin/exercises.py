@@ -69,10 +69,7 @@ def isometric_samples(knee: KneeModel) -> tuple[list[Sample], list[IsometricCase
 def net_moment_load(knee: KneeModel, q: np.ndarray, held_tau_nm: np.ndarray) -> ExternalLoad:
     """The free moment on the tibia that makes the muscles hold exactly held_tau_nm (N m,
     generalized: flexion, varus, rotation) at rest, the leg's weight included."""
-    import pinocchio as pin
-
-    jac = pin.computeFrameJacobian(knee.model, knee.data, q, knee.tibia_frame_id, pin.LOCAL)
-    axes_in_tibia = jac[3:].T
+    axes_in_tibia = knee.joint_axes_in_tibia(q)
     gravity = knee_wrench(knee, q).tau_nm
     return ExternalLoad(np.zeros(3), np.zeros(3),
                         moment_nm=np.linalg.solve(axes_in_tibia, gravity - held_tau_nm))

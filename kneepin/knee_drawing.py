@@ -62,14 +62,12 @@ def force_radius_m(force_n: np.ndarray, max_force_n: float) -> np.ndarray:
     return MIN_RADIUS_M + s * (MAX_RADIUS_M - MIN_RADIUS_M)
 
 
-def muscle_path_points(muscles: MuscleSet, q: np.ndarray,
-                       data: pin.Data | None = None) -> dict[str, np.ndarray]:
+def muscle_path_points(muscles: MuscleSet, q: np.ndarray) -> dict[str, np.ndarray]:
     """Points of each drawn muscle line at q, in the pelvis (world) frame [m].
 
     Args:
         muscles: the muscle set.
         q: knee configuration [rad], shape (3,).
-        data: Pinocchio data to use (default: a new one).
 
     Returns:
         For each name of MUSCLE_NAMES, its active path points in order, shape (k, 3); for
@@ -80,21 +78,8 @@ def muscle_path_points(muscles: MuscleSet, q: np.ndarray,
     """
     knee = muscles.knee
     geometry = muscles.geometry(q)  # validates q
-    data = knee.model.createData() if data is None else data
-    pin.framesForwardKinematics(knee.model, data, geometry.q)
-    tibia = data.oMf[knee.tibia_frame_id]
-    flexion = float(geometry.q[0])
-    out = {}
-    for name in MUSCLE_NAMES[1:]:
-        points = []
-        for p in muscles.paths[name]:
-            if not p.is_active(flexion):
-                continue
-            if p.moving:  # tibia-frame position varies with flexion
-                points.append(tibia.act(muscles.moving_point_in_tibia(p.frame, flexion)))
-            else:
-                points.append(data.oMf[knee.model.getFrameId(p.frame)].translation.copy())
-        out[name] = np.array(points)
+    out = muscles.path_points(geometry.q)
+    tibia = knee.data.oMf[knee.tibia_frame_id]
     tuberosity = tibia.act(geometry.tibial_points[:, 0])
     tendon = tibia.rotation @ geometry.directions[:, 0]
     out[MUSCLE_NAMES[0]] = np.array([tuberosity, tuberosity + QUAD_DRAWN_LENGTH_M * tendon])
@@ -230,7 +215,8 @@ class KneeDrawing:
         knee, data = self.knee, self._data
         bones = self._bones[int(root.removeprefix("knee"))]
         poses: dict[str, Pose] = {}
-        paths = muscle_path_points(self.muscles, q, data)  # runs the forward kinematics
+        paths = muscle_path_points(self.muscles, q)
+        pin.framesForwardKinematics(knee.model, data, q)
         pin.updateGeometryPlacements(knee.model, data, knee.visual_model, bones.visual_data)
         for g, geometry in enumerate(knee.visual_model.geometryObjects):
             placement = bones.visual_data.oMg[g]

@@ -195,6 +195,15 @@ class KneeModel:
                     f"joint limits [{np.rad2deg(lo[k]):.1f}, {np.rad2deg(hi[k]):.1f}] deg")
         return q
 
+    def joint_axes_in_tibia(self, q: np.ndarray) -> np.ndarray:
+        """Unit flexion, varus and rotation axes in the tibia frame at q, as rows (3, 3).
+
+        The generalized torques are these rows times the moment about the knee centre.
+        """
+        jac = pin.computeFrameJacobian(self.model, self.data, self.check_q(q),
+                                       self.tibia_frame_id, pin.LOCAL)
+        return jac[3:].T.copy()
+
     def tibia_placement(self, q: np.ndarray) -> pin.SE3:
         """Placement of the tibia frame in the pelvis (world) frame at q (all frames updated)."""
         pin.framesForwardKinematics(self.model, self.data, q)

@@ -277,23 +277,39 @@ class MuscleSet:
     def _tibia_position(self, frame: str) -> np.ndarray:
         return self.knee.model.frames[self._frame_ids[frame]].placement.translation.copy()
 
-    def _path(self, name: str, q: np.ndarray, axes_world: np.ndarray):
-        """Length, -dL/dq, and the knee-crossing segment (tibial point, tau) in world axes."""
+    def path_points(self, q: np.ndarray) -> dict[str, np.ndarray]:
+        """Active path points of the nine path lines and the four quadriceps heads at q, in the
+        pelvis (world) frame [m]: {name: (n_points, 3)} (QUAD, a tendon line, is not a path).
+
+        Raises:
+            InputError, JointLimitError: as :meth:`geometry`.
+        """
+        import pinocchio as pin
+
+        q = self.knee.check_q(q)
+        pin.framesForwardKinematics(self.knee.model, self.knee.data, q)
+        return {name: np.array(self._positions(
+                    [p for p in self.paths[name] if p.is_active(q[0])], q[0]))
+                for name in MUSCLE_NAMES[1:] + QUAD_HEAD_NAMES}
+
+    def _positions(self, points: list[PathPoint], flexion_rad: float) -> list[np.ndarray]:
+        """Pelvis-frame positions of path points, from the knee data's current placements."""
         data = self.knee.data
         tibia = data.oMf[self.knee.tibia_frame_id]
+        return [tibia.act(self.moving_point_in_tibia(p.frame, flexion_rad)) if p.moving
+                else data.oMf[self._frame_ids[p.frame]].translation.copy() for p in points]
+
+    def _path(self, name: str, q: np.ndarray, axes_world: np.ndarray):
+        """Length, -dL/dq, and the knee-crossing segment (tibial point, tau) in world axes."""
+        tibia = self.knee.data.oMf[self.knee.tibia_frame_id]
         active = [p for p in self.paths[name] if p.is_active(q[0])]
-        positions, jacobians = [], []
-        for p in active:
-            if p.moving:
-                pos = tibia.act(self.moving_point_in_tibia(p.frame, q[0]))
-            else:
-                pos = data.oMf[self._frame_ids[p.frame]].translation.copy()
+        positions, jacobians = self._positions(active, q[0]), []
+        for p, pos in zip(active, positions):
             jac = np.zeros((3, 3))
             if p.body in DISTAL_BODIES:
                 jac = -_skew(pos - tibia.translation) @ axes_world  # d(pos)/dq = w_k x (p - c)
                 if p.moving:
                     jac[:, 0] += tibia.rotation @ self._moving[p.frame](q[0], 1)
-            positions.append(pos)
             jacobians.append(jac)
         length, d_length = 0.0, np.zeros(3)
         crossing = None

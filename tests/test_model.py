@@ -114,3 +114,12 @@ def test_build_script_regenerates_the_shipped_model(tmp_path):
     for name in ("knee_r.urdf", "muscle_paths.csv", "muscle_parameters.csv",
                  "moving_points.csv", "patellar_tendon.csv"):
         assert (tmp_path / name).read_text() == (root / "urdf" / name).read_text(), name
+
+
+def test_joint_axes_in_tibia_match_the_muscle_geometry(knee, muscles):
+    q = np.deg2rad([35.0, -4.0, 12.0])
+    np.testing.assert_allclose(knee.joint_axes_in_tibia(q), muscles.geometry(q).axes_in_tibia,
+                               atol=1e-14)
+    # at q = 0: flexion about -z, varus about x, rotation about y (right knee)
+    np.testing.assert_allclose(knee.joint_axes_in_tibia(np.zeros(3)),
+                               [[0, 0, -1], [1, 0, 0], [0, 1, 0]], atol=1e-15)
