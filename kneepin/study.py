@@ -124,9 +124,10 @@ def run_study(out: Path, options: StudyOptions, force: bool = False) -> dict[str
         write_sto(table, out / f"{name}.sto", force=True, name=f"kneepin {name}")
     write_trial_csv(trial, out / "isokinetic_trial.csv", force=True)
     note = "generated trial (not measured)" if generated else f"trial {trial.source}"
-    figures = [plots.isokinetic_muscle_forces(isokinetic, out, note),
-               plots.isokinetic_reaction(isokinetic, out, note),
-               plots.isometric_summary(isometric, out),
+    shown = "3d" if "3d" in options.planes else options.planes[0]
+    figures = [plots.isokinetic_muscle_forces(isokinetic, out, note, shown),
+               plots.isokinetic_reaction(isokinetic, out, note, shown),
+               plots.isometric_summary(isometric, out, shown),
                plots.antagonists_3d_vs_sagittal(isometric, out),
                plots.trial_moments(isokinetic, out, note)]
     emg = None
