@@ -38,6 +38,7 @@ BOUND_TOL = 1e-7  # a variable this close to a bound is taken as on it by the po
 CUBIC_HESSIAN_FLOOR = 1e-6
 SQP_MAX_STEPS = 60
 SQP_STEP_TOL = 1e-11
+DUAL_SIMPLEX_PIVOTS = 8  # repairs tried on the previous sample's basis before ProxSuite
 KKT_TOL = 1e-9  # stationarity and multiplier signs, relative to the largest gradient
 MULTIPLIER_TOL = 1e-8  # a ProxSuite bound multiplier beyond this marks its bound active
 OBJECTIVE_TOL = 1e-7  # relative objective increase that rejects a polish (a wrong active
@@ -149,10 +150,10 @@ class ProxSuiteSolver:
         key = (len(p.c), p.A.shape[0], p.cubic is not None)
         previous = self._active.get(key)
         if previous is not None:
-            x = active_set_solve(p, *previous)
-            if x is not None:
-                self._active[key] = (*previous[:2], x)
-                return SolverOutput(x, "solved", 0, True)
+            found = active_set_solve(p, *previous)
+            if found is not None:
+                self._active[key] = found
+                return SolverOutput(found[2], "solved", 0, True)
         out = self.solve_qp(p) if p.cubic is None else self._solve_cubic(p)
         if out.status == "solved" and p.cubic is None:
             x = polish(p, out.x, out.z)
@@ -250,13 +251,65 @@ def _basis(p: QPData, x: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndar
 
 
 def active_set_solve(p: QPData, at_lb: np.ndarray, at_ub: np.ndarray,
-                     start: np.ndarray) -> np.ndarray | None:
+                     start: np.ndarray) -> tuple[np.ndarray, ...] | None:
     """The exact optimum on a given active set (Newton from ``start``), or None if it is not
-    optimal there."""
+    optimal there. Returns (at lower bound, at upper bound, x): the active set to reuse next
+    (an LP's may have moved by dual-simplex pivots) and the solution."""
+    free = ~(at_lb | at_ub)
+    if p.cubic is None and free.sum() == p.A.shape[0] and not np.any(p.H):
+        return _lp_vertex(p, at_lb, at_ub, free)
     y = _fixed_set_solve(p, start, at_lb.copy(), at_ub.copy(), grow=False)
     if y is None or np.max(np.abs(p.A @ y - p.b)) > 1e-12 * max(1.0, np.max(np.abs(p.b))):
         return None
-    return y if kkt_violation(p, y) < KKT_TOL else None
+    return (at_lb, at_ub, y) if kkt_violation(p, y) < KKT_TOL else None
+
+
+def _lp_vertex(p: QPData, at_lb: np.ndarray, at_ub: np.ndarray,
+               free: np.ndarray) -> tuple[np.ndarray, ...] | None:
+    """An LP's optimal vertex from a square basis (the previous sample's): x_B from the
+    equations, reduced costs z = c + A'y with z_B = 0. A basis whose x_B left the box but whose
+    reduced costs keep the bounds' signs is repaired by a few bounded dual-simplex pivots (the
+    load changed, the costs did not much). None if that does not end optimal."""
+    at_ub = at_ub & ~free
+    basic = list(np.flatnonzero(free))
+    tol = KKT_TOL * max(np.max(np.abs(p.c)), 1e-12)
+    for _ in range(DUAL_SIMPLEX_PIVOTS + 1):
+        nonbasic = np.ones(len(p.c), bool)
+        nonbasic[basic] = False
+        x = np.where(at_ub, p.ub, p.lb)
+        basis = p.A[:, basic]
+        try:
+            x[basic] = np.linalg.solve(basis, p.b - p.A[:, nonbasic] @ x[nonbasic])
+            y = np.linalg.solve(basis.T, -p.c[basic])
+        except np.linalg.LinAlgError:
+            return None
+        z = p.c + p.A.T @ y
+        lower, upper = nonbasic & ~at_ub, nonbasic & at_ub
+        if np.any(z[lower] < -tol) or np.any(z[upper] > tol):
+            return None  # not dual feasible: leave it to ProxSuite
+        below = x[basic] < p.lb[basic] - 1e-12
+        above = x[basic] > p.ub[basic] + 1e-12
+        if not (below.any() or above.any()):
+            return nonbasic & ~at_ub, nonbasic & at_ub, np.clip(x, p.lb, p.ub)
+        # leaving: the most violated basic variable; entering: the bounded ratio test
+        violation = np.where(below, p.lb[basic] - x[basic], np.where(above,
+                             x[basic] - p.ub[basic], 0.0))
+        r = int(np.argmax(violation))
+        alpha = np.linalg.solve(basis, p.A)[r]  # row r of the tableau B^-1 A
+        increase = bool(below[r])  # x_r must increase to reach its lower bound
+        sign = -1.0 if increase else 1.0
+        eligible = nonbasic & (((sign * alpha > 1e-12) & lower) | ((sign * alpha < -1e-12)
+                                                                  & upper))
+        if not eligible.any():
+            return None  # the load cannot be held: primal infeasible
+        ratios = np.where(eligible, np.abs(z) / np.maximum(np.abs(alpha), 1e-300), np.inf)
+        entering = int(np.argmin(ratios))
+        leaving = basic[r]
+        at_ub = at_ub.copy()
+        at_ub[leaving] = not increase
+        at_ub[entering] = False
+        basic[r] = entering
+    return None
 
 
 def _fixed_set_solve(p: QPData, x: np.ndarray, at_lb: np.ndarray, at_ub: np.ndarray,
