@@ -842,3 +842,19 @@ def test_hill_capacity_follows_sigma(knee, muscles):
     active, passive = hill_capacity(muscles, g, np.zeros(3))
     np.testing.assert_allclose(base.scale_n, np.maximum(active, 1e-9 * base.max_force_n),
                                rtol=1e-6)
+
+
+def test_warm_started_trial_is_optimal_at_every_sample(knee, muscles):
+    """Along a trial the LPs are solved on the previous sample's basis (with dual-simplex
+    repairs): every sample must still be the HiGHS optimum."""
+    from kneepin.exercises import generated_isokinetic_trial, trial_samples
+
+    samples = trial_samples(knee, generated_isokinetic_trial(knee, rate_hz=50.0))
+    keep = [s for s in samples if s.q[0] < np.deg2rad(85.0)]  # J4 is feasible there
+    trial = solve_trial(muscles, keep, ("J1", "J2", "J4"), ("3d",))
+    fast = 0
+    for (criterion, _), rows in trial.results.items():
+        for result in rows:
+            check_against_oracle(result.problem, result, criterion)
+            fast += result.iterations == 0
+    assert fast > 0.8 * 3 * len(keep)  # most samples never reach ProxSuite
