@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 
 from kneepin.allocation import PLANES, solve_trial
-from kneepin.criteria import CRITERIA, STUDY_CRITERIA, get_criterion
+from kneepin.criteria import CRITERIA, STUDY_CRITERIA
 from kneepin.exceptions import DataFileError, UnknownName
 from kneepin.exercises import (
     generated_isokinetic_trial,
@@ -182,8 +182,6 @@ def _names(text: str, valid: Sequence[str], kind: str) -> tuple[str, ...]:
 
 def _options(args: argparse.Namespace) -> StudyOptions:
     criteria = _names(args.criteria, list(CRITERIA), "criterion")
-    for c in criteria:
-        get_criterion(c)
     return StudyOptions(criteria=criteria, planes=_names(args.planes, list(PLANES), "planes"),
                         max_stress_pa=args.sigma, reserves=args.reserves,
                         posture=args.posture,
