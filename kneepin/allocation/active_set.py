@@ -17,6 +17,7 @@ import contextlib
 
 import numpy as np
 
+from kneepin.allocation import kernels
 from kneepin.allocation.qp import QPProblem
 from kneepin.exceptions import SolverError
 
@@ -84,70 +85,34 @@ def active_set_solve(p: QPProblem, at_lb: np.ndarray, at_ub: np.ndarray,
     optimal there. Returns (at lower bound, at upper bound, x): the active set to reuse next
     (an LP's may have moved by dual-simplex pivots) and the solution."""
     free = ~(at_lb | at_ub)
-    if p.cubic is None and free.sum() == p.A.shape[0] and not np.any(p.H):
-        return _lp_vertex(p, at_lb, at_ub, free)
-    y = _fixed_set_solve(p, start, at_lb.copy(), at_ub.copy(), grow=False)
-    if y is None or np.max(np.abs(p.A @ y - p.b)) > 1e-12 * max(1.0, np.max(np.abs(p.b))):
-        return None
-    return (at_lb, at_ub, y) if kkt_violation(p, y) < KKT_TOL else None
-
-
-def _lp_vertex(p: QPProblem, at_lb: np.ndarray, at_ub: np.ndarray,
-               free: np.ndarray) -> tuple[np.ndarray, ...] | None:
-    """An LP's optimal vertex from a square basis (the previous sample's): x_B from the
-    equations, reduced costs z = c + A'y with z_B = 0. A basis whose x_B left the box but whose
-    reduced costs keep the bounds' signs is repaired by a few bounded dual-simplex pivots (the
-    load changed, the costs did not much). None if that does not end optimal.
-
-    The problems are small (a few rows): one inverse of the basis per pivot serves x_B, y and
-    the pivot row, and the answer is kept only if A x = b holds to round-off.
-    """
-    A, b, c, lb, ub = p.A, p.b, p.c, p.lb, p.ub
-    at_ub = at_ub & ~free
-    basic = np.flatnonzero(free)
-    tol = KKT_TOL * max(float(np.abs(c).max()), 1e-12)
-    for _ in range(DUAL_SIMPLEX_PIVOTS + 1):
-        nonbasic = np.ones(len(c), bool)
-        nonbasic[basic] = False
-        x = np.where(at_ub, ub, lb)
-        x[basic] = 0.0
-        try:
-            inverse = np.linalg.inv(A[:, basic])
-        except np.linalg.LinAlgError:
-            return None
-        x_basic = inverse @ (b - A @ x)
-        z = c - (c[basic] @ inverse) @ A  # y = -B^-T c_B
-        lower, upper = nonbasic & ~at_ub, nonbasic & at_ub
-        if ((z < -tol) & lower).any() or ((z > tol) & upper).any():
-            return None  # not dual feasible: leave it to ProxSuite
-        lb_basic, ub_basic = lb[basic], ub[basic]
-        below = x_basic < lb_basic - 1e-12
-        above = x_basic > ub_basic + 1e-12
-        if not (below.any() or above.any()):
-            x[basic] = x_basic
-            x = np.clip(x, lb, ub)
-            if np.abs(A @ x - b).max() > 1e-12 * max(1.0, float(np.abs(b).max())):
-                return None  # an ill-conditioned basis: leave it to ProxSuite
-            return lower, upper, x
-        # leaving: the most violated basic variable; entering: the bounded ratio test
-        violation = np.where(below, lb_basic - x_basic, np.where(above, x_basic - ub_basic,
-                                                                 0.0))
-        r = int(np.argmax(violation))
-        alpha = inverse[r] @ A  # row r of the tableau B^-1 A
-        increase = bool(below[r])  # x_r must increase to reach its lower bound
-        sign = -1.0 if increase else 1.0
-        eligible = nonbasic & (((sign * alpha > 1e-12) & lower) | ((sign * alpha < -1e-12)
-                                                                  & upper))
-        if not eligible.any():
-            return None  # the load cannot be held: primal infeasible
-        ratios = np.where(eligible, np.abs(z) / np.maximum(np.abs(alpha), 1e-300), np.inf)
-        entering = int(np.argmin(ratios))
-        leaving = basic[r]
-        at_ub = at_ub.copy()
-        at_ub[leaving] = not increase
-        at_ub[entering] = False
-        basic[r] = entering
+    h = np.diag(p.H)
+    if p.cubic is None and not h.any() and not p.H.any():
+        return _lp_vertex(p, at_ub, free) if free.sum() == p.A.shape[0] else None
+    if np.count_nonzero(p.H) != np.count_nonzero(h):
+        raise SolverError("the active-set polish handles diagonal Hessians only")
+    cubic = np.zeros(len(p.c)) if p.cubic is None else p.cubic
+    status, y = kernels.newton_on_active_set(p.A, p.b, p.c, h, cubic, p.lb, p.ub, at_lb, at_ub,
+                                             start, CUBIC_HESSIAN_FLOOR, KKT_TOL, BOUND_TOL,
+                                             False)
+    if status == kernels.OPTIMAL or (status in (kernels.UNCERTIFIED, kernels.NOT_OPTIMAL)
+                                     and kkt_violation(p, y) < KKT_TOL):
+        return at_lb, at_ub, y
     return None
+
+
+def _lp_vertex(p: QPProblem, at_ub: np.ndarray,
+               free: np.ndarray) -> tuple[np.ndarray, ...] | None:
+    """An LP's optimal vertex from a square basis (the previous sample's), repaired by up to
+    DUAL_SIMPLEX_PIVOTS bounded dual-simplex pivots (:func:`kernels.lp_from_basis`); None if
+    that does not end optimal (then ProxSuite solves it)."""
+    status, x, basic, at_ub = kernels.lp_from_basis(p.A, p.b, p.c, p.lb, p.ub,
+                                                    np.flatnonzero(free), at_ub,
+                                                    DUAL_SIMPLEX_PIVOTS, KKT_TOL)
+    if status != kernels.OPTIMAL:
+        return None
+    nonbasic = np.ones(len(x), bool)
+    nonbasic[basic] = False
+    return nonbasic & ~at_ub, nonbasic & at_ub, x
 
 
 def _fixed_set_solve(p: QPProblem, x: np.ndarray, at_lb: np.ndarray, at_ub: np.ndarray,

@@ -1,0 +1,363 @@
+"""Compiled kernels of the active-set fast path (numba, ``cache=True``).
+
+The problems are small (3 to 13 equality rows, 10 to 60 variables), so the numpy version of
+these loops spent most of its time in call overhead. Here each kernel is one compiled call:
+
+* :func:`lp_from_basis`: an LP's optimal vertex from a square basis (the previous sample's):
+  x_B from the equations, reduced costs ``z = c - (c_B B^-1) A``; a basis whose x_B left the
+  box but whose reduced costs keep the bounds' signs is repaired by bounded dual-simplex
+  pivots (the load changed, the costs did not much);
+* :func:`lp_sweep`: that, sample after sample, each from the previous one's optimal basis,
+  until a sample it does not solve;
+* :func:`newton_on_active_set`: the optimum of a diagonal QP or the cubic (J3) with a given
+  set of variables fixed on their bounds: equality-constrained Newton steps, then the KKT
+  certificate (multipliers from the normal equations);
+* :func:`newton_sweep`: that, sample after sample, on the previous sample's active set.
+
+Every answer is checked as the Python fast path checked it (A x = b to round-off, primal and
+dual feasibility, the KKT certificate); a kernel that cannot certify an answer says so with
+its status, and the caller goes on to the general solver (ProxSuite). The first call after
+install compiles the kernels (a few seconds) into numba's cache; later processes load them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+# statuses of the kernels
+OPTIMAL = 0
+DUAL_INFEASIBLE = 1  # the basis's reduced costs have a wrong sign: not this basis
+PRIMAL_INFEASIBLE = 2  # no entering variable: the load cannot be held on this basis
+SINGULAR = 3
+PIVOT_LIMIT = 4
+INEXACT = 5  # A x = b not to round-off (an ill-conditioned basis)
+OUTSIDE = 6  # the Newton solution left the box: not this active set
+NOT_OPTIMAL = 7  # the KKT certificate failed
+UNCERTIFIED = 8  # fewer free variables than rows: the caller certifies it (lstsq, an LP)
+
+BOX_TOL = 1e-12  # a basic variable or a Newton solution this far outside the box is outside
+ROUND_OFF = 1e-12  # A x = b to this, relative to max(1, |b|)
+
+
+@njit(cache=True)
+def _invert(B: np.ndarray, out: np.ndarray) -> bool:
+    """out = B^-1 by Gauss-Jordan with partial pivoting; False if B is singular."""
+    m = B.shape[0]
+    M = B.copy()
+    for i in range(m):
+        for j in range(m):
+            out[i, j] = 1.0 if i == j else 0.0
+    for col in range(m):
+        p, best = col, abs(M[col, col])
+        for r in range(col + 1, m):
+            if abs(M[r, col]) > best:
+                p, best = r, abs(M[r, col])
+        if best == 0.0 or not np.isfinite(best):
+            return False
+        if p != col:
+            for j in range(m):
+                M[p, j], M[col, j] = M[col, j], M[p, j]
+                out[p, j], out[col, j] = out[col, j], out[p, j]
+        pivot = M[col, col]
+        for j in range(m):
+            M[col, j] /= pivot
+            out[col, j] /= pivot
+        for r in range(m):
+            f = M[r, col]
+            if r != col and f != 0.0:
+                for j in range(m):
+                    M[r, j] -= f * M[col, j]
+                    out[r, j] -= f * out[col, j]
+    return True
+
+
+@njit(cache=True)
+def lp_from_basis(A, b, c, lb, ub, basic, at_ub, max_pivots, kkt_tol):
+    """The optimal vertex of ``min c'x, A x = b, lb <= x <= ub`` from a basis.
+
+    Args:
+        A (m, k), b (m,), c (k,), lb, ub (k,): the LP.
+        basic: the basis's columns, (m,) int (not modified).
+        at_ub: the nonbasic variables at their upper bound, (k,) bool (the others at their
+            lower bound; not modified).
+        max_pivots: dual-simplex pivots allowed.
+        kkt_tol: reduced-cost tolerance, relative to max |c|.
+
+    Returns:
+        (status, x (k,), basic (m,), at_ub (k,)): the final basis (after pivots).
+    """
+    m, k = A.shape
+    basic = basic.copy()
+    at_ub = at_ub.copy()
+    is_basic = np.zeros(k, np.bool_)
+    for r in range(m):
+        is_basic[basic[r]] = True
+        at_ub[basic[r]] = False
+    tol = kkt_tol * max(np.max(np.abs(c)), 1e-12)
+    exact = ROUND_OFF * max(1.0, np.max(np.abs(b)))
+    x = np.empty(k)
+    B = np.empty((m, m))
+    inverse = np.empty((m, m))
+    x_basic = np.empty(m)
+    y = np.empty(m)
+    z = np.empty(k)
+    for _ in range(max_pivots + 1):
+        for j in range(k):
+            x[j] = 0.0 if is_basic[j] else (ub[j] if at_ub[j] else lb[j])
+        for r in range(m):
+            for s in range(m):
+                B[r, s] = A[r, basic[s]]
+        if not _invert(B, inverse):
+            return SINGULAR, x, basic, at_ub
+        rhs = b - A @ x
+        for r in range(m):
+            acc = 0.0
+            for s in range(m):
+                acc += inverse[r, s] * rhs[s]
+            x_basic[r] = acc
+        for s in range(m):
+            acc = 0.0
+            for r in range(m):
+                acc += c[basic[r]] * inverse[r, s]
+            y[s] = acc
+        for j in range(k):
+            acc = c[j]
+            for r in range(m):
+                acc -= y[r] * A[r, j]
+            z[j] = acc
+            if not is_basic[j] and ((z[j] < -tol and not at_ub[j]) or (z[j] > tol and at_ub[j])):
+                return DUAL_INFEASIBLE, x, basic, at_ub
+        # leaving: the most violated basic variable
+        leave, worst, increase = -1, 0.0, False
+        for r in range(m):
+            j = basic[r]
+            if x_basic[r] < lb[j] - BOX_TOL and lb[j] - x_basic[r] > worst:
+                leave, worst, increase = r, lb[j] - x_basic[r], True
+            elif x_basic[r] > ub[j] + BOX_TOL and x_basic[r] - ub[j] > worst:
+                leave, worst, increase = r, x_basic[r] - ub[j], False
+        if leave < 0:
+            for r in range(m):
+                x[basic[r]] = x_basic[r]
+            for j in range(k):
+                x[j] = min(max(x[j], lb[j]), ub[j])
+            residual = A @ x - b
+            if np.max(np.abs(residual)) > exact:
+                return INEXACT, x, basic, at_ub
+            return OPTIMAL, x, basic, at_ub
+        # entering: the bounded ratio test on row `leave` of the tableau B^-1 A
+        sign = -1.0 if increase else 1.0
+        enter, best = -1, np.inf
+        for j in range(k):
+            if is_basic[j]:
+                continue
+            alpha = 0.0
+            for s in range(m):
+                alpha += inverse[leave, s] * A[s, j]
+            if (sign * alpha > 1e-12 and not at_ub[j]) or (sign * alpha < -1e-12 and at_ub[j]):
+                ratio = abs(z[j]) / max(abs(alpha), 1e-300)
+                if ratio < best:
+                    enter, best = j, ratio
+        if enter < 0:
+            return PRIMAL_INFEASIBLE, x, basic, at_ub
+        leaving = basic[leave]
+        at_ub[leaving] = not increase
+        at_ub[enter] = False
+        is_basic[leaving] = False
+        is_basic[enter] = True
+        basic[leave] = enter
+    return PIVOT_LIMIT, x, basic, at_ub
+
+
+@njit(cache=True)
+def lp_sweep(A, b, c, lb, ub, basic, at_ub, first, max_pivots, kkt_tol, x_out):
+    """:func:`lp_from_basis` on samples ``first, first + 1, ...`` of N LPs (A (N, m, k),
+    b (N, m), c (N, k); shared bounds), each from the previous one's optimal basis, writing
+    their vertices into ``x_out`` (N, k), until a sample it does not solve.
+
+    Returns:
+        (the first sample not solved (N if all were), the basis and at_ub after the last
+        solved sample).
+    """
+    n = A.shape[0]
+    for i in range(first, n):
+        status, x, new_basic, new_at_ub = lp_from_basis(A[i], b[i], c[i], lb, ub, basic, at_ub,
+                                                        max_pivots, kkt_tol)
+        if status != OPTIMAL:
+            return i, basic, at_ub
+        x_out[i] = x
+        basic, at_ub = new_basic, new_at_ub
+    return n, basic, at_ub
+
+
+@njit(cache=True)
+def _solve_small(M, rhs):
+    """M^-1 rhs for a small square M (None-like: NaN if singular)."""
+    m = M.shape[0]
+    inverse = np.empty((m, m))
+    out = np.full(m, np.nan)
+    if _invert(M, inverse):
+        out = inverse @ rhs
+    return out
+
+
+@njit(cache=True)
+def newton_on_active_set(A, b, c, h, cubic, lb, ub, at_lb, at_ub, start, floor, kkt_tol,
+                         bound_tol, need_convergence):
+    """The optimum of ``min 1/2 x'diag(h)x + c'x + cubic'x^3, A x = b, lb <= x <= ub`` with
+    the flagged variables on their bounds (the others solved for), and its KKT certificate.
+
+    The Newton steps are :func:`kneepin.allocation.active_set._solve_free`'s: one for a QP
+    (cubic all zero), up to 30 for the cubic, each the Schur-complement solve of
+    ``min 1/2 d'D d + g'd s.t. A_F d = r``, D floored at ``max(floor, 1e-6 max D)``.
+
+    With ``need_convergence``, a cubic's Newton run stopped by the iteration cap is
+    NOT_OPTIMAL (near a zero load the floored Hessian makes it crawl, and a point within the
+    tolerance can still miss the optimum).
+
+    Returns:
+        (status, x): OPTIMAL (certified to ``kkt_tol``), OUTSIDE (left the box), INEXACT,
+        NOT_OPTIMAL, SINGULAR, or UNCERTIFIED (x satisfies the equations on the box, but
+        fewer variables are free than there are rows: the caller certifies it).
+    """
+    m, k = A.shape
+    x = start.copy()
+    free = np.empty(k, np.bool_)
+    n_free = 0
+    for j in range(k):
+        if at_lb[j]:
+            x[j] = lb[j]
+        elif at_ub[j]:
+            x[j] = ub[j]
+        free[j] = not (at_lb[j] or at_ub[j])
+        n_free += free[j]
+    nonlinear = np.any(cubic != 0.0)
+    grad = np.empty(k)
+    hess = np.empty(k)
+    schur = np.empty((m, m))
+    converged = not nonlinear
+    if n_free > 0:
+        for _ in range(30 if nonlinear else 1):
+            big = 0.0
+            for j in range(k):
+                if free[j]:
+                    big = max(big, abs(x[j]))
+            if big > 1e6:  # diverging: not this active set
+                return OUTSIDE, x
+            hmax = 0.0
+            for j in range(k):
+                grad[j] = c[j] + h[j] * x[j] + 3.0 * cubic[j] * x[j] * x[j]
+                hess[j] = h[j] + 6.0 * cubic[j] * x[j]
+                if free[j]:
+                    hmax = max(hmax, hess[j])
+            low = max(floor, 1e-6 * hmax)
+            for j in range(k):
+                hess[j] = max(hess[j], low)
+            r = b - A @ x
+            rhs = r.copy()
+            for p in range(m):
+                for q in range(m):
+                    acc = 0.0
+                    for j in range(k):
+                        if free[j]:
+                            acc += A[p, j] * A[q, j] / hess[j]
+                    schur[p, q] = acc
+                for j in range(k):
+                    if free[j]:
+                        rhs[p] += A[p, j] / hess[j] * grad[j]
+            lam = _solve_small(schur, rhs)
+            if not np.isfinite(lam).all():
+                return SINGULAR, x
+            step_max, x_max, fixed_max = 0.0, 0.0, 0.0
+            for j in range(k):
+                if free[j]:
+                    acc = -grad[j]
+                    for p in range(m):
+                        acc += A[p, j] * lam[p]
+                    step = acc / hess[j]
+                    x[j] += step
+                    step_max = max(step_max, abs(step))
+                    x_max = max(x_max, abs(x[j]))
+                else:
+                    fixed_max = max(fixed_max, abs(x[j]))
+            if not np.isfinite(x).all():
+                return OUTSIDE, x
+            if step_max < 1e-14 * max(1.0, x_max, fixed_max):
+                converged = True
+                break
+    for j in range(k):
+        if x[j] < lb[j] - BOX_TOL or x[j] > ub[j] + BOX_TOL:
+            return OUTSIDE, x
+        x[j] = min(max(x[j], lb[j]), ub[j])
+    residual = A @ x - b
+    b_size = max(1.0, np.max(np.abs(b)))
+    if np.max(np.abs(residual)) > ROUND_OFF * b_size:
+        return INEXACT, x
+    status = _certify(A, c, h, cubic, lb, ub, x, kkt_tol, bound_tol, b_size,
+                      np.max(np.abs(residual)))
+    if status == OPTIMAL and need_convergence and not converged:
+        return NOT_OPTIMAL, x
+    return status, x
+
+
+@njit(cache=True)
+def _certify(A, c, h, cubic, lb, ub, x, kkt_tol, bound_tol, b_size, residual):
+    """:func:`kneepin.allocation.active_set.kkt_violation`'s first test: multipliers y from
+    the normal equations of the free variables' stationarity, then the signs at the bounds."""
+    m, k = A.shape
+    grad = c + h * x + 3.0 * cubic * x * x
+    at_lb = x <= lb + bound_tol
+    at_ub = (x >= ub - bound_tol) & ~at_lb
+    free = ~(at_lb | at_ub)
+    n_free = np.sum(free)
+    if n_free < m:
+        return UNCERTIFIED
+    normal = np.zeros((m, m))
+    rhs = np.zeros(m)
+    for j in range(k):
+        if free[j]:
+            for p in range(m):
+                rhs[p] -= A[p, j] * grad[j]
+                for q in range(m):
+                    normal[p, q] += A[p, j] * A[q, j]
+    y = _solve_small(normal, rhs)
+    if not np.isfinite(y).all():
+        return UNCERTIFIED
+    violation = 0.0
+    for j in range(k):
+        z = grad[j]
+        for p in range(m):
+            z += A[p, j] * y[p]
+        if free[j]:
+            violation = max(violation, abs(z))
+        elif at_lb[j]:
+            violation = max(violation, -z)
+        else:
+            violation = max(violation, z)
+    scale = max(np.max(np.abs(grad)), 1e-12)
+    if max(violation / scale, residual / b_size) < kkt_tol:
+        return OPTIMAL
+    return NOT_OPTIMAL
+
+
+@njit(cache=True)
+def newton_sweep(A, b, c, h, cubic, lb, ub, at_lb, at_ub, start, first, floor, kkt_tol,
+                 bound_tol, x_out):
+    """:func:`newton_on_active_set` on samples ``first, first + 1, ...`` of N problems
+    (A (N, m, k), b (N, m), c, cubic (N, k); shared h and bounds), each on the active set
+    given and started from the previous sample's answer, writing the certified (and, for the
+    cubic, converged) answers into ``x_out`` (N, k), until a sample it does not certify.
+
+    Returns:
+        The first sample not certified (N if all were).
+    """
+    n = A.shape[0]
+    x = start
+    for i in range(first, n):
+        status, y = newton_on_active_set(A[i], b[i], c[i], h, cubic[i], lb, ub, at_lb, at_ub,
+                                         x, floor, kkt_tol, bound_tol, True)
+        if status != OPTIMAL:
+            return i
+        x_out[i] = y
+        x = y
+    return n
