@@ -23,7 +23,9 @@ from kneepin.exceptions import SolverError
 
 BOUND_TOL = 1e-7  # a variable this close to a bound is taken as on it by the polish
 CUBIC_HESSIAN_FLOOR = 1e-6
-DUAL_SIMPLEX_PIVOTS = 8  # repairs tried on the previous sample's basis before ProxSuite
+DUAL_SIMPLEX_PIVOTS = 40  # dual-simplex pivots from the previous sample's basis before
+# ProxSuite (along the benchmark's trials a sample needs 0-3)
+ACTIVE_SET_CHANGES = 10  # active-set changes a QP's or the cubic's Newton path may make
 KKT_TOL = 1e-9  # stationarity and multiplier signs, relative to the largest gradient
 MULTIPLIER_TOL = 1e-8  # a ProxSuite bound multiplier beyond this marks its bound active
 OBJECTIVE_TOL = 1e-7  # relative objective increase that rejects a polish (a wrong active
@@ -83,21 +85,33 @@ def active_set_solve(p: QPProblem, at_lb: np.ndarray, at_ub: np.ndarray,
                      start: np.ndarray) -> tuple[np.ndarray, ...] | None:
     """The exact optimum on a given active set (Newton from ``start``), or None if it is not
     optimal there. Returns (at lower bound, at upper bound, x): the active set to reuse next
-    (an LP's may have moved by dual-simplex pivots) and the solution."""
+    (an LP's may have moved by dual-simplex pivots) and the solution.
+
+    The work is compiled (:mod:`kneepin.allocation.kernels`): an LP's basis is repaired by
+    bounded dual-simplex pivots, a QP's or the cubic's active set may change up to
+    ACTIVE_SET_CHANGES times; only a KKT-certified point is returned. An LP's active set that
+    is not a square basis, or a Newton system that is singular (fewer free variables than
+    rows), takes the numpy path (least squares)."""
     free = ~(at_lb | at_ub)
     h = np.diag(p.H)
-    if p.cubic is None and not h.any() and not p.H.any():
-        return _lp_vertex(p, at_ub, free) if free.sum() == p.A.shape[0] else None
-    if np.count_nonzero(p.H) != np.count_nonzero(h):
-        raise SolverError("the active-set polish handles diagonal Hessians only")
-    cubic = np.zeros(len(p.c)) if p.cubic is None else p.cubic
-    status, y = kernels.newton_on_active_set(p.A, p.b, p.c, h, cubic, p.lb, p.ub, at_lb, at_ub,
-                                             start, CUBIC_HESSIAN_FLOOR, KKT_TOL, BOUND_TOL,
-                                             False)
-    if status == kernels.OPTIMAL or (status in (kernels.UNCERTIFIED, kernels.NOT_OPTIMAL)
-                                     and kkt_violation(p, y) < KKT_TOL):
-        return at_lb, at_ub, y
-    return None
+    lp = p.cubic is None and not p.H.any()
+    if lp and free.sum() == p.A.shape[0]:
+        return _lp_vertex(p, at_ub, free)
+    if not lp and np.count_nonzero(p.H) == np.count_nonzero(h):
+        cubic = np.zeros(len(p.c)) if p.cubic is None else p.cubic
+        status, y, lower, upper = kernels.newton_on_active_set(
+            p.A, p.b, p.c, h, cubic, p.lb, p.ub, at_lb, at_ub, start, CUBIC_HESSIAN_FLOOR,
+            KKT_TOL, BOUND_TOL, False, ACTIVE_SET_CHANGES)
+        if status == kernels.OPTIMAL:
+            return lower, upper, y
+        if status in (kernels.UNCERTIFIED, kernels.NOT_OPTIMAL):
+            return (lower, upper, y) if kkt_violation(p, y) < KKT_TOL else None
+        if status != kernels.SINGULAR:
+            return None
+    y = _fixed_set_solve(p, start, at_lb.copy(), at_ub.copy(), grow=False)
+    if y is None or np.max(np.abs(p.A @ y - p.b)) > 1e-12 * max(1.0, np.max(np.abs(p.b))):
+        return None
+    return (at_lb, at_ub, y) if kkt_violation(p, y) < KKT_TOL else None
 
 
 def _lp_vertex(p: QPProblem, at_ub: np.ndarray,

@@ -16,6 +16,7 @@ from dataclasses import replace
 import numpy as np
 
 from kneepin.allocation import solver as solver_module
+from kneepin.allocation import tick
 from kneepin.allocation.contact import DEFAULT_LIGAMENTS, ContactJoint
 from kneepin.allocation.criteria import Criterion, get_criterion
 from kneepin.allocation.problem import (
@@ -35,6 +36,24 @@ from kneepin.exceptions import UnknownName
 from kneepin.model.geometry import MuscleGeometry
 from kneepin.model.knee import KneeModel, check_vector
 from kneepin.model.muscles import DEFAULT_MAX_STRESS_PA, MuscleSet
+
+_ZERO = np.zeros(3)
+
+
+def _as_vector(x) -> np.ndarray | None:
+    """x as a writable, contiguous float array of shape (3,) (zeros for None: the compiled
+    tick takes one kind of array), or None if it is not one (its values are checked by the
+    compiled tick)."""
+    if x is None:
+        return _ZERO
+    if type(x) is not np.ndarray or x.dtype != np.float64 or not x.flags.c_contiguous \
+            or not x.flags.writeable:
+        try:
+            x = np.array(x, dtype=float)
+        except (TypeError, ValueError):
+            return None
+    return x if x.shape == (3,) else None
+
 
 JOINTS = ("li1999", "contact")  # Li et al. 1999 (3d or sagittal), or ligaments + condyles
 RESIDUAL_RTOL = 1e-11  # tolerance on the equilibrium residual relative to the demand
@@ -260,6 +279,12 @@ class Allocator:
         self.max_stress_pa = check_max_stress(max_stress_pa, self.muscles.names)
         self.pcsa_m2 = None if pcsa_m2 is None else check_pcsa(pcsa_m2, self.muscles.names)
         self.solver = ProxSuiteSolver()
+        self.fast = None  # the compiled tick (kneepin.allocation.tick), where it applies
+        if self.joint is None and tick.supported(self.muscles, self.criterion, planes,
+                                                 self.reserves):
+            pcsa = self.muscles.pcsa_m2() if self.pcsa_m2 is None else self.pcsa_m2
+            self.fast = tick.FastTick(self.muscles, self.criterion, planes, self.max_stress_pa,
+                                      pcsa)
 
     @property
     def muscle_names(self) -> tuple[str, ...]:
@@ -279,6 +304,16 @@ class Allocator:
         Raises:
             InputError, JointLimitError: bad q, qd, qdd or loads.
         """
+        if self.fast is not None:
+            q_arr, qd_arr, qdd_arr = _as_vector(q), _as_vector(qd), _as_vector(qdd)
+            if q_arr is not None and qd_arr is not None and qdd_arr is not None:
+                result, problem = self.fast.step(q_arr, qd_arr, qdd_arr, as_loads(loads),
+                                                 self.solver)
+                if result is not None:
+                    return result
+                if problem is not None:
+                    return solve_problem(problem, self.solver)
+            # the checks below raise the error that says what is wrong
         qd = None if qd is None else check_vector(qd, "qd")  # named as the caller knows them
         qdd = None if qdd is None else check_vector(qdd, "qdd")
         geometry = self.muscles.geometry(q)

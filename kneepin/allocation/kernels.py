@@ -4,9 +4,10 @@ The problems are small (3 to 13 equality rows, 10 to 60 variables), so the numpy
 these loops spent most of its time in call overhead. Here each kernel is one compiled call:
 
 * :func:`lp_from_basis`: an LP's optimal vertex from a square basis (the previous sample's):
-  x_B from the equations, reduced costs ``z = c - (c_B B^-1) A``; a basis whose x_B left the
-  box but whose reduced costs keep the bounds' signs is repaired by bounded dual-simplex
-  pivots (the load changed, the costs did not much);
+  x_B from the equations, reduced costs ``z = c - (c_B B^-1) A``; a nonbasic variable whose
+  reduced cost has the wrong sign for its bound is moved to its other bound (every variable
+  is boxed, so any basis is made dual feasible so), and a basis whose x_B left the box is
+  repaired by bounded dual-simplex pivots; primal and dual feasible is optimal;
 * :func:`lp_sweep`: that, sample after sample, each from the previous one's optimal basis,
   until a sample it does not solve;
 * :func:`newton_on_active_set`: the optimum of a diagonal QP or the cubic (J3) with a given
@@ -74,7 +75,9 @@ def _invert(B: np.ndarray, out: np.ndarray) -> bool:
 
 @njit(cache=True)
 def lp_from_basis(A, b, c, lb, ub, basic, at_ub, max_pivots, kkt_tol):
-    """The optimal vertex of ``min c'x, A x = b, lb <= x <= ub`` from a basis.
+    """The optimal vertex of ``min c'x, A x = b, lb <= x <= ub`` from a basis: the bounded
+    dual simplex, after moving the nonbasic variables to the bounds their reduced costs
+    point to (DUAL_INFEASIBLE only for a variable without two finite bounds).
 
     Args:
         A (m, k), b (m,), c (k,), lb, ub (k,): the LP.
@@ -121,13 +124,26 @@ def lp_from_basis(A, b, c, lb, ub, basic, at_ub, max_pivots, kkt_tol):
             for r in range(m):
                 acc += c[basic[r]] * inverse[r, s]
             y[s] = acc
+        flipped = False
         for j in range(k):
             acc = c[j]
             for r in range(m):
                 acc -= y[r] * A[r, j]
             z[j] = acc
             if not is_basic[j] and ((z[j] < -tol and not at_ub[j]) or (z[j] > tol and at_ub[j])):
-                return DUAL_INFEASIBLE, x, basic, at_ub
+                # a boxed variable is dual feasible at the bound its reduced cost points to
+                if not np.isfinite(lb[j]) or not np.isfinite(ub[j]):
+                    return DUAL_INFEASIBLE, x, basic, at_ub
+                at_ub[j] = z[j] < 0.0
+                x[j] = ub[j] if at_ub[j] else lb[j]
+                flipped = True
+        if flipped:
+            rhs = b - A @ x
+            for r in range(m):
+                acc = 0.0
+                for s in range(m):
+                    acc += inverse[r, s] * rhs[s]
+                x_basic[r] = acc
         # leaving: the most violated basic variable
         leave, worst, increase = -1, 0.0, False
         for r in range(m):
@@ -202,108 +218,145 @@ def _solve_small(M, rhs):
 
 
 @njit(cache=True)
+def _newton(A, b, c, h, cubic, free, x, floor):
+    """Equality-constrained Newton steps on the free variables, in place on x (the others
+    stay where they are): :func:`kneepin.allocation.active_set._solve_free`'s steps.
+
+    Returns:
+        (status: OPTIMAL (done), OUTSIDE (diverged) or SINGULAR, converged).
+    """
+    m, k = A.shape
+    nonlinear = np.any(cubic != 0.0)
+    grad = np.empty(k)
+    hess = np.empty(k)
+    schur = np.empty((m, m))
+    if not free.any():
+        return OPTIMAL, True
+    for _ in range(30 if nonlinear else 1):
+        big = 0.0
+        for j in range(k):
+            if free[j]:
+                big = max(big, abs(x[j]))
+        if big > 1e6:  # diverging: not this active set
+            return OUTSIDE, False
+        hmax = 0.0
+        for j in range(k):
+            grad[j] = c[j] + h[j] * x[j] + 3.0 * cubic[j] * x[j] * x[j]
+            hess[j] = h[j] + 6.0 * cubic[j] * x[j]
+            if free[j]:
+                hmax = max(hmax, hess[j])
+        low = max(floor, 1e-6 * hmax)
+        for j in range(k):
+            hess[j] = max(hess[j], low)
+        rhs = b - A @ x
+        for p in range(m):
+            for q in range(m):
+                acc = 0.0
+                for j in range(k):
+                    if free[j]:
+                        acc += A[p, j] * A[q, j] / hess[j]
+                schur[p, q] = acc
+            for j in range(k):
+                if free[j]:
+                    rhs[p] += A[p, j] / hess[j] * grad[j]
+        lam = _solve_small(schur, rhs)
+        if not np.isfinite(lam).all():
+            return SINGULAR, False
+        step_max, x_max, fixed_max = 0.0, 0.0, 0.0
+        for j in range(k):
+            if free[j]:
+                acc = -grad[j]
+                for p in range(m):
+                    acc += A[p, j] * lam[p]
+                step = acc / hess[j]
+                x[j] += step
+                step_max = max(step_max, abs(step))
+                x_max = max(x_max, abs(x[j]))
+            else:
+                fixed_max = max(fixed_max, abs(x[j]))
+        if not np.isfinite(x).all():
+            return OUTSIDE, False
+        if step_max < 1e-14 * max(1.0, x_max, fixed_max):
+            return OPTIMAL, True
+    return OPTIMAL, not nonlinear
+
+
+@njit(cache=True)
 def newton_on_active_set(A, b, c, h, cubic, lb, ub, at_lb, at_ub, start, floor, kkt_tol,
-                         bound_tol, need_convergence):
-    """The optimum of ``min 1/2 x'diag(h)x + c'x + cubic'x^3, A x = b, lb <= x <= ub`` with
-    the flagged variables on their bounds (the others solved for), and its KKT certificate.
+                         bound_tol, need_convergence, max_changes):
+    """The optimum of ``min 1/2 x'diag(h)x + c'x + cubic'x^3, A x = b, lb <= x <= ub`` from an
+    active set (the flagged variables on their bounds, the others solved for), and its KKT
+    certificate.
 
     The Newton steps are :func:`kneepin.allocation.active_set._solve_free`'s: one for a QP
     (cubic all zero), up to 30 for the cubic, each the Schur-complement solve of
-    ``min 1/2 d'D d + g'd s.t. A_F d = r``, D floored at ``max(floor, 1e-6 max D)``.
+    ``min 1/2 d'D d + g'd s.t. A_F d = r``, D floored at ``max(floor, 1e-6 max D)``. Up to
+    ``max_changes`` times the active set is changed (a primal-dual active-set step): the
+    free variables that left the box are fixed on the bound they crossed, or else the fixed
+    variable whose multiplier has the wrong sign the most is freed. Whatever the changes,
+    only a certified point is OPTIMAL (the problems are convex: KKT is optimal).
 
     With ``need_convergence``, a cubic's Newton run stopped by the iteration cap is
     NOT_OPTIMAL (near a zero load the floored Hessian makes it crawl, and a point within the
     tolerance can still miss the optimum).
 
     Returns:
-        (status, x): OPTIMAL (certified to ``kkt_tol``), OUTSIDE (left the box), INEXACT,
-        NOT_OPTIMAL, SINGULAR, or UNCERTIFIED (x satisfies the equations on the box, but
-        fewer variables are free than there are rows: the caller certifies it).
+        (status, x, at_lb, at_ub): OPTIMAL (certified to ``kkt_tol``), OUTSIDE (left the
+        box), INEXACT, NOT_OPTIMAL, SINGULAR, or UNCERTIFIED (x satisfies the equations on
+        the box, but fewer variables are free than there are rows: the caller certifies
+        it); and the final active set.
     """
     m, k = A.shape
+    at_lb, at_ub = at_lb.copy(), at_ub.copy()
     x = start.copy()
-    free = np.empty(k, np.bool_)
-    n_free = 0
-    for j in range(k):
-        if at_lb[j]:
-            x[j] = lb[j]
-        elif at_ub[j]:
-            x[j] = ub[j]
-        free[j] = not (at_lb[j] or at_ub[j])
-        n_free += free[j]
-    nonlinear = np.any(cubic != 0.0)
-    grad = np.empty(k)
-    hess = np.empty(k)
-    schur = np.empty((m, m))
-    converged = not nonlinear
-    if n_free > 0:
-        for _ in range(30 if nonlinear else 1):
-            big = 0.0
-            for j in range(k):
-                if free[j]:
-                    big = max(big, abs(x[j]))
-            if big > 1e6:  # diverging: not this active set
-                return OUTSIDE, x
-            hmax = 0.0
-            for j in range(k):
-                grad[j] = c[j] + h[j] * x[j] + 3.0 * cubic[j] * x[j] * x[j]
-                hess[j] = h[j] + 6.0 * cubic[j] * x[j]
-                if free[j]:
-                    hmax = max(hmax, hess[j])
-            low = max(floor, 1e-6 * hmax)
-            for j in range(k):
-                hess[j] = max(hess[j], low)
-            r = b - A @ x
-            rhs = r.copy()
-            for p in range(m):
-                for q in range(m):
-                    acc = 0.0
-                    for j in range(k):
-                        if free[j]:
-                            acc += A[p, j] * A[q, j] / hess[j]
-                    schur[p, q] = acc
-                for j in range(k):
-                    if free[j]:
-                        rhs[p] += A[p, j] / hess[j] * grad[j]
-            lam = _solve_small(schur, rhs)
-            if not np.isfinite(lam).all():
-                return SINGULAR, x
-            step_max, x_max, fixed_max = 0.0, 0.0, 0.0
-            for j in range(k):
-                if free[j]:
-                    acc = -grad[j]
-                    for p in range(m):
-                        acc += A[p, j] * lam[p]
-                    step = acc / hess[j]
-                    x[j] += step
-                    step_max = max(step_max, abs(step))
-                    x_max = max(x_max, abs(x[j]))
-                else:
-                    fixed_max = max(fixed_max, abs(x[j]))
-            if not np.isfinite(x).all():
-                return OUTSIDE, x
-            if step_max < 1e-14 * max(1.0, x_max, fixed_max):
-                converged = True
-                break
-    for j in range(k):
-        if x[j] < lb[j] - BOX_TOL or x[j] > ub[j] + BOX_TOL:
-            return OUTSIDE, x
-        x[j] = min(max(x[j], lb[j]), ub[j])
-    residual = A @ x - b
     b_size = max(1.0, np.max(np.abs(b)))
-    if np.max(np.abs(residual)) > ROUND_OFF * b_size:
-        return INEXACT, x
-    status = _certify(A, c, h, cubic, lb, ub, x, kkt_tol, bound_tol, b_size,
-                      np.max(np.abs(residual)))
-    if status == OPTIMAL and need_convergence and not converged:
-        return NOT_OPTIMAL, x
-    return status, x
+    for change in range(max_changes + 1):
+        free = ~(at_lb | at_ub)
+        for j in range(k):
+            if at_lb[j]:
+                x[j] = lb[j]
+            elif at_ub[j]:
+                x[j] = ub[j]
+        status, converged = _newton(A, b, c, h, cubic, free, x, floor)
+        if status != OPTIMAL:
+            return status, x, at_lb, at_ub
+        outside = False
+        for j in range(k):
+            if x[j] < lb[j] - BOX_TOL or x[j] > ub[j] + BOX_TOL:
+                outside = True
+                if change < max_changes:
+                    at_lb[j], at_ub[j] = x[j] < lb[j], x[j] > ub[j]
+        if outside:
+            if change == max_changes:
+                return OUTSIDE, x, at_lb, at_ub
+            for j in range(k):
+                x[j] = min(max(x[j], lb[j]), ub[j])
+            continue
+        for j in range(k):
+            x[j] = min(max(x[j], lb[j]), ub[j])
+        residual = np.max(np.abs(A @ x - b))
+        if residual > ROUND_OFF * b_size:
+            return INEXACT, x, at_lb, at_ub
+        status, release = _certify(A, c, h, cubic, lb, ub, x, kkt_tol, bound_tol, b_size,
+                                   residual, at_lb | at_ub)
+        if status == NOT_OPTIMAL and release >= 0 and change < max_changes:
+            at_lb[release], at_ub[release] = False, False
+            continue
+        if status == OPTIMAL and need_convergence and not converged:
+            status = NOT_OPTIMAL
+        return status, x, at_lb, at_ub
+    return NOT_OPTIMAL, x, at_lb, at_ub
 
 
 @njit(cache=True)
-def _certify(A, c, h, cubic, lb, ub, x, kkt_tol, bound_tol, b_size, residual):
+def _certify(A, c, h, cubic, lb, ub, x, kkt_tol, bound_tol, b_size, residual, fixed):
     """:func:`kneepin.allocation.active_set.kkt_violation`'s first test: multipliers y from
-    the normal equations of the free variables' stationarity, then the signs at the bounds."""
+    the normal equations of the free variables' stationarity, then the signs at the bounds.
+
+    Returns:
+        (OPTIMAL, NOT_OPTIMAL or UNCERTIFIED; the ``fixed`` variable whose multiplier has the
+        wrong sign the most, or -1).
+    """
     m, k = A.shape
     grad = c + h * x + 3.0 * cubic * x * x
     at_lb = x <= lb + bound_tol
@@ -311,7 +364,7 @@ def _certify(A, c, h, cubic, lb, ub, x, kkt_tol, bound_tol, b_size, residual):
     free = ~(at_lb | at_ub)
     n_free = np.sum(free)
     if n_free < m:
-        return UNCERTIFIED
+        return UNCERTIFIED, -1
     normal = np.zeros((m, m))
     rhs = np.zeros(m)
     for j in range(k):
@@ -322,42 +375,46 @@ def _certify(A, c, h, cubic, lb, ub, x, kkt_tol, bound_tol, b_size, residual):
                     normal[p, q] += A[p, j] * A[q, j]
     y = _solve_small(normal, rhs)
     if not np.isfinite(y).all():
-        return UNCERTIFIED
-    violation = 0.0
+        return UNCERTIFIED, -1
+    violation, release, worst = 0.0, -1, 0.0
     for j in range(k):
         z = grad[j]
         for p in range(m):
             z += A[p, j] * y[p]
         if free[j]:
             violation = max(violation, abs(z))
-        elif at_lb[j]:
-            violation = max(violation, -z)
-        else:
-            violation = max(violation, z)
+            continue
+        wrong = -z if at_lb[j] else z
+        violation = max(violation, wrong)
+        if fixed[j] and wrong > worst:
+            release, worst = j, wrong
     scale = max(np.max(np.abs(grad)), 1e-12)
     if max(violation / scale, residual / b_size) < kkt_tol:
-        return OPTIMAL
-    return NOT_OPTIMAL
+        return OPTIMAL, -1
+    return NOT_OPTIMAL, release
 
 
 @njit(cache=True)
 def newton_sweep(A, b, c, h, cubic, lb, ub, at_lb, at_ub, start, first, floor, kkt_tol,
-                 bound_tol, x_out):
+                 bound_tol, max_changes, x_out):
     """:func:`newton_on_active_set` on samples ``first, first + 1, ...`` of N problems
     (A (N, m, k), b (N, m), c, cubic (N, k); shared h and bounds), each on the active set
-    given and started from the previous sample's answer, writing the certified (and, for the
-    cubic, converged) answers into ``x_out`` (N, k), until a sample it does not certify.
+    given (up to ``max_changes`` changes per sample) and started from the previous sample's
+    answer, writing the certified (and, for the cubic, converged) answers into ``x_out``
+    (N, k), until a sample it does not certify.
 
     Returns:
-        The first sample not certified (N if all were).
+        (the first sample not certified (N if all were), the last certified sample's
+        active set).
     """
     n = A.shape[0]
     x = start
     for i in range(first, n):
-        status, y = newton_on_active_set(A[i], b[i], c[i], h, cubic[i], lb, ub, at_lb, at_ub,
-                                         x, floor, kkt_tol, bound_tol, True)
+        status, y, new_lb, new_ub = newton_on_active_set(A[i], b[i], c[i], h, cubic[i], lb, ub,
+                                                         at_lb, at_ub, x, floor, kkt_tol,
+                                                         bound_tol, True, max_changes)
         if status != OPTIMAL:
-            return i
+            return i, at_lb, at_ub
         x_out[i] = y
-        x = y
-    return n
+        x, at_lb, at_ub = y, new_lb, new_ub
+    return n, at_lb, at_ub

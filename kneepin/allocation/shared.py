@@ -20,6 +20,7 @@ import numpy as np
 
 from kneepin.allocation import kernels
 from kneepin.allocation.active_set import (
+    ACTIVE_SET_CHANGES,
     BOUND_TOL,
     CUBIC_HESSIAN_FLOOR,
     DUAL_SIMPLEX_PIVOTS,
@@ -154,7 +155,8 @@ def _newton_sweep(p: Problems, first: int, active: tuple[np.ndarray, ...], x: np
     stop = p.A.shape[0] if last is None else last
     cubic = np.zeros_like(p.c) if p.cubic is None else p.cubic
     c = np.ascontiguousarray
-    end = kernels.newton_sweep(c(p.A[:stop]), c(p.b[:stop]), c(p.c[:stop]), c(np.diag(p.H)),
-                               c(cubic[:stop]), p.lb, p.ub, at_lb, at_ub, start, first,
-                               CUBIC_HESSIAN_FLOOR, SHARED_KKT_TOL, BOUND_TOL, x)
-    return end, (at_lb, at_ub, x[end - 1] if end > first else start)
+    end, lower, upper = kernels.newton_sweep(
+        c(p.A[:stop]), c(p.b[:stop]), c(p.c[:stop]), c(np.diag(p.H)), c(cubic[:stop]), p.lb,
+        p.ub, at_lb, at_ub, start, first, CUBIC_HESSIAN_FLOOR, SHARED_KKT_TOL, BOUND_TOL,
+        ACTIVE_SET_CHANGES, x)
+    return end, (lower, upper, x[end - 1] if end > first else start)

@@ -1,0 +1,225 @@
+"""One control tick on the compiled path: Pinocchio's kinematics and RNEA, then one compiled
+call (:func:`kneepin.allocation.tick_kernel.tick`) for the geometry, the problem and the
+solve from the previous tick's basis or active set.
+
+:class:`FastTick` serves :class:`kneepin.allocation.allocator.Allocator` for the Li et al.
+kinematic knee (3-D or sagittal) without reserves and the built-in criteria J1-J5. A tick
+whose fast-path solve is not certified (the first one, a change of active set the repair
+does not reach, a residual beyond the tolerance) is handed, with its problem already built,
+to :func:`kneepin.allocation.allocator.solve_problem`, which gives it the general solver and
+the statuses; both paths give the same numbers (tests/test_tick.py).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from kneepin.allocation import kernels, tick_kernel
+from kneepin.allocation.active_set import (
+    ACTIVE_SET_CHANGES,
+    BOUND_TOL,
+    CUBIC_HESSIAN_FLOOR,
+    DUAL_SIMPLEX_PIVOTS,
+    KKT_TOL,
+    kkt_violation,
+)
+from kneepin.allocation.criteria import CRITERIA, Criterion
+from kneepin.allocation.problem import FEASIBILITY_TOL_NM, PLANES, AllocationProblem
+from kneepin.allocation.qp import QPProblem
+from kneepin.allocation.results import AllocationResult
+from kneepin.dynamics import ExternalLoad, KneeWrench
+from kneepin.model.geometry import MuscleGeometry
+from kneepin.model.muscles import MuscleSet
+
+CRITERION_CODES = {"J1": tick_kernel.J1, "J2": tick_kernel.J2, "J3": tick_kernel.J3,
+                   "J4": tick_kernel.J4, "J5": tick_kernel.J5}
+RESIDUAL_RTOL = 1e-11  # kneepin.allocation.allocator's
+
+
+def supported(muscles: MuscleSet, criterion: Criterion, planes: str, reserves: bool) -> bool:
+    """Whether :class:`FastTick` serves this allocator (else the general path does): a
+    :class:`MuscleSet` whose moving points share their spline breaks, Thelen's curves, the
+    tibia frame on the last joint's frame, a built-in J1-J5, the Li et al. knee, no reserves."""
+    if not isinstance(muscles, MuscleSet) or criterion.name not in CRITERION_CODES \
+            or criterion is not CRITERIA[criterion.name] or planes not in ("3d", "sagittal") \
+            or reserves:
+        return False
+    knee = muscles.knee
+    frame = knee.model.frames[knee.tibia_frame_id]
+    table = muscles.path_table
+    return (frame.placement.isIdentity() and frame.parentJoint == knee.joint_ids[2]
+            and (len(table.moving) == 0 or table._stacked is not None)
+            and muscles.capacity().active_fl.__name__ == "thelen_active_force_length")
+
+
+def _frozen(array: np.ndarray) -> np.ndarray:
+    array.flags.writeable = False
+    return array
+
+
+class FastTick:
+    """The compiled tick of an allocator (see the module docstring).
+
+    Args:
+        muscles: the muscle set (its path table and capacities are read at every tick, so a
+            muscle set whose frames moved, e.g. posed at a motion frame's hip angles, is
+            followed).
+        criterion: J1-J5 (:func:`supported`).
+        planes: "3d" or "sagittal".
+        max_stress_pa: sigma [Pa], (n,); pcsa_m2: A [m^2], (n,) (checked by the allocator).
+    """
+
+    def __init__(self, muscles: MuscleSet, criterion: Criterion, planes: str,
+                 max_stress_pa: np.ndarray, pcsa_m2: np.ndarray) -> None:
+        self.muscles = muscles
+        self.knee = muscles.knee
+        self.criterion = criterion
+        self.code = CRITERION_CODES[criterion.name]
+        self.planes = planes
+        self.rows = PLANES[planes]
+        self.pcsa_m2 = _frozen(np.array(pcsa_m2, float))
+        self.max_force_n = _frozen(self.pcsa_m2 * max_stress_pa)
+        n = muscles.n_muscles
+        self.hill = criterion.uses_activation
+        self.lp = self.code in (tick_kernel.J1, tick_kernel.J2, tick_kernel.J4)
+        self.key = (n, len(self.rows), self.code == tick_kernel.J3)  # ProxSuiteSolver's
+        self.H = _frozen(2.0 * np.eye(n) if self.code == tick_kernel.J5 else np.zeros((n, n)))
+        self.lb, self.ub = _frozen(np.zeros(n)), _frozen(np.ones(n))
+        self.no_mask = np.zeros(n, bool)
+        self.no_start = np.zeros(n)  # writable, as every start the kernel gets (one signature)
+        self.tibia_joint = self.knee.joint_ids[2]
+        self._sources: tuple | None = None
+        self._cached: tuple = ()
+        self.n_paths = len(muscles.path_table.names)
+
+    @staticmethod
+    def _total(loads: tuple[ExternalLoad, ...]) -> tuple[np.ndarray, ...]:
+        """The loads' total force [N], at the knee centre, and their moment about it
+        [N m] (zeros for none)."""
+        force, moment = np.zeros(3), np.zeros(3)
+        for load in loads:
+            force, moment = force + load.force_n, moment + load.moment_about_knee_centre()
+        return force, np.zeros(3), moment
+
+    def _statics(self) -> tuple:
+        """The kernel's per-model arguments, rebuilt when the muscle set's constants change
+        (a path table whose positions were refreshed, capacities cleared, a new tendon arm)."""
+        muscles = self.muscles
+        table = muscles.path_table
+        sources = self._sources
+        if sources is not None and table is sources[0] and table.positions is sources[1] \
+                and muscles._capacities.get("thelen2003") is sources[2] \
+                and muscles._tendon_axial_arm is sources[3] \
+                and muscles.__dict__.get("tendon_points_in_tibia") is sources[4]:
+            return self._cached
+        sources = (table, table.positions, muscles.capacity(), muscles._tendon_axial_arm,
+                   muscles.__dict__.get("tendon_points_in_tibia"))
+        capacity = sources[2]
+        moving = table._stacked
+        tendon = muscles._tendon_cubic if len(muscles.tendon_line_columns) else None
+        arm = muscles._tendon_axial_cubic if muscles._tendon_axial_arm is not None else None
+        empty = np.zeros(1)
+        self._cached = (
+            (table.positions, ~table.distal, table.moving,
+             moving.breaks if moving is not None else empty,
+             moving.coefficients if moving is not None else _NO_SPLINE),
+            (muscles.path_line_columns, muscles.tendon_line_columns,
+             np.ascontiguousarray(muscles.tendon_points_in_tibia.T),
+             tendon.breaks if tendon is not None else empty,
+             tendon.coefficients if tendon is not None else _NO_SPLINE,
+             arm is not None, arm.breaks if arm is not None else empty,
+             arm.coefficients if arm is not None else _NO_SPLINE,
+             capacity.f0, capacity.l_opt, capacity.l_ts, capacity.thickness, capacity.v_max,
+             capacity.to_lines, muscles.max_isometric_force_n().copy(),
+             self.code, len(self.rows), self.max_force_n, self.pcsa_m2))
+        self._sources = (*sources[:4], muscles.__dict__.get("tendon_points_in_tibia"))
+        return self._cached
+
+    def step(self, q: np.ndarray, v: np.ndarray, a: np.ndarray,
+             loads: tuple[ExternalLoad, ...], solver) -> tuple[AllocationResult | None,
+                                                             AllocationProblem | None]:
+        """The tick's result if the fast path certified it (else None) and its problem
+        (None if q, v or a is not finite or q is outside the joint limits: the caller's
+        checks say which).
+
+        Args:
+            q, v, a: float arrays of shape (3,) (the kernel checks their values).
+            loads: the external loads.
+            solver: the allocator's :class:`ProxSuiteSolver`, whose previous active set is
+                used and, on success, updated.
+        """
+        knee = self.knee
+        model, data = knee.model, knee.data
+        jacobian = pin.computeFrameJacobian(model, data, q, knee.tibia_frame_id, pin.LOCAL)
+        pin.forwardKinematics(model, data, q)
+        tibia = data.oMi[self.tibia_joint]  # the tibia frame (supported(): same placement)
+        tau_unloaded = pin.rnea(model, data, q, v, a)
+        if len(loads) == 1:
+            load = loads[0]
+            force, point, moment = load.force_n, load.point_m, load.moment_nm
+        else:
+            force, point, moment = self._total(loads)
+        paths, constants = self._statics()
+        pattern = self.muscles.path_table._pattern_at(float(q[0]))
+        previous = solver._active.get(self.key)
+        kind, at_lb, at_ub, start = tick_kernel.NO_START, self.no_mask, self.no_mask, \
+            self.no_start
+        if previous is not None:
+            at_lb, at_ub, start = previous
+            kind = 0 if self.lp else 1
+        n, m = len(self.lb), len(self.rows)
+        geometry_out, vectors_out = np.empty((4, 3, n)), np.empty((6, n))
+        A, small_out, masks_out = np.empty((m, n)), np.empty((10, 3)), np.empty((2, n), bool)
+        paths_out = np.empty((4, self.n_paths if self.hill else 0))
+        status, objective, within = tick_kernel.tick(
+            q, v, a, *knee._limits, tibia.rotation, tibia.translation, jacobian, tau_unloaded,
+            data.f[self.tibia_joint].vector, force, point, moment, *paths,
+            pattern.start, pattern.end, pattern.first, pattern.crossing, pattern.start_distal,
+            pattern.end_distal, *constants, kind, at_lb, at_ub, start, DUAL_SIMPLEX_PIVOTS,
+            ACTIVE_SET_CHANGES, KKT_TOL, CUBIC_HESSIAN_FLOOR, BOUND_TOL, FEASIBILITY_TOL_NM,
+            RESIDUAL_RTOL, geometry_out, vectors_out, A, small_out, paths_out, masks_out)
+        if status == -2:
+            return None, None
+        wrench = KneeWrench(small_out[7], small_out[8], small_out[9])
+        axes = small_out[4:7]
+        scale, offset, c, cubic, x, forces = vectors_out
+        arms = geometry_out[3]
+        geometry = MuscleGeometry(q, geometry_out[0], geometry_out[1], geometry_out[2], axes,
+                                  arms, self._paths(q, paths_out))
+        qp = QPProblem(self.H, c, A, small_out[0, :m], self.lb, self.ub,
+                       cubic if self.code == tick_kernel.J3 else None, small_out[1, :m])
+        problem = AllocationProblem(self.criterion, self.planes, self.rows, arms,
+                                    small_out[9].copy(), scale, offset, self.max_force_n,
+                                    self.pcsa_m2, geometry, wrench, False, qp)
+        if status in (kernels.UNCERTIFIED, kernels.NOT_OPTIMAL) and not self.lp \
+                and kkt_violation(qp, x) < KKT_TOL:
+            status = kernels.OPTIMAL  # certified as active_set_solve certifies it
+        if status != kernels.OPTIMAL or not within:
+            return None, problem
+        solver._active[self.key] = (masks_out[0], masks_out[1], x)
+        return AllocationResult(self.criterion.name, self.planes, forces,
+                                x.copy() if self.hill else None, float(objective), "solved", 0,
+                                small_out[2], small_out[3], np.zeros(3), np.zeros(3),
+                                problem), problem
+
+    def _paths(self, q: np.ndarray, paths_out: np.ndarray):
+        """The geometry's lazy path arrays: the kernel's (J4, J5) or the numpy geometry's."""
+        muscles = self.muscles
+        if not self.hill:
+            return lambda: muscles.geometry(q)._path_arrays
+        lines = muscles.path_line_columns
+        n_lines = len(lines)
+        lengths, path_arms = paths_out[0], paths_out[1:]
+
+        def paths() -> tuple[np.ndarray, ...]:
+            path_lengths = np.full(muscles.n_muscles, np.nan)
+            line_arms = np.full((3, muscles.n_muscles), np.nan)
+            path_lengths[lines] = lengths[:n_lines]
+            line_arms[:, lines] = path_arms[:, :n_lines]
+            return path_lengths, line_arms, lengths[n_lines:], path_arms[:, n_lines:]
+
+        return paths
+
+
+_NO_SPLINE = np.zeros((4, 1, 1))
