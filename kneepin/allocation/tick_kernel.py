@@ -160,7 +160,7 @@ def _capacity(lengths, speeds, f0, l_opt, l_ts, thickness, v_max, to_lines):
 @njit(cache=True)
 def _valid(x, lo, hi):
     """x finite and within [lo, hi] (elementwise)."""
-    for k in range(len(x)):
+    for k in range(len(x)):  # noqa: SIM110 (a loop: numba compiles no all() of a generator)
         if not (lo[k] <= x[k] <= hi[k]):  # False for NaN
             return False
     return True
@@ -243,7 +243,7 @@ def tick(q, v, a, q_lo, q_hi, rotation, centre, jacobian, tau_unloaded, wrench_u
     flexion = q[0]
     n = len(line_columns) + len(tendon_columns)
     n_lines = len(line_columns)
-    hill = criterion == J4 or criterion == J5
+    hill = criterion in (J4, J5)
     points, directions, moments, arms = (geometry_out[0], geometry_out[1], geometry_out[2],
                                          geometry_out[3])
     # --- geometry (points and directions as columns: (3, n))
