@@ -103,3 +103,38 @@ def test_j4_matches_highs_on_the_hill_capacities(sets) -> None:
     assert out.objective == pytest.approx(lp.fun, rel=1e-7)
     with pytest.raises(InputError, match="J4 needs the Hill capacity of the frame"):
         LegAllocator(muscles, "J4", "3d").solve(geometry, wrench)
+
+
+def motion_configurations(leg, n: int = 40) -> tuple[np.ndarray, np.ndarray]:
+    """n configurations sweeping knee flexion -10..150 deg and hip flexion -60..100 deg (every
+    conditional point of the paths enters and leaves), with off-axis hip, knee and ankle
+    angles, and the seven coordinates' velocities [rad/s]."""
+    s = np.linspace(0.0, 1.0, n)
+    coords = np.column_stack([np.deg2rad(-60 + 160 * s), 0.1 * np.sin(7 * s),
+                              0.2 * np.cos(5 * s), np.deg2rad(-10 + 160 * s[::-1]),
+                              0.05 * np.sin(3 * s), -0.1 * np.cos(4 * s), 0.3 * np.sin(6 * s)])
+    q = np.array([leg.configuration(PELVIS, c) for c in coords])
+    v = np.column_stack([3.0 * np.cos(9 * s + k) for k in range(7)])
+    return q, v
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_batched_geometry_and_capacity_equal_the_per_sample_path(sets, side) -> None:
+    muscles = sets[side]
+    q, v = motion_configurations(muscles.leg)
+    batch = muscles.geometries(q)
+    assert len(batch) == len(q)
+    assert len(np.unique(muscles._active_points(q), axis=0)) > 3  # several path topologies
+    active, passive = muscles.hill_capacities(batch, v)
+    for i in range(len(q)):
+        one = muscles.geometry(q[i])
+        np.testing.assert_allclose(batch.lengths_m[i], one.lengths_m, rtol=1e-12, atol=0)
+        np.testing.assert_allclose(batch.moment_arms_m[i], one.moment_arms_m, rtol=1e-9,
+                                   atol=1e-13)
+        np.testing.assert_array_equal(batch.crosses_knee[i], one.crosses_knee)
+        np.testing.assert_allclose(batch.knee_directions[i], one.knee_directions, atol=1e-13)
+        one_active, one_passive = muscles.hill_capacity(one, v[i])
+        np.testing.assert_allclose(active[i], one_active, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(passive[i], one_passive, rtol=1e-9, atol=1e-9)
+    assert np.any(active == 0.0) and np.any(active > 100.0)  # slack lines and taut ones
+    assert np.any(passive > 1.0)

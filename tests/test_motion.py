@@ -306,3 +306,40 @@ def test_grand_challenge_contact_model_scores_the_compartments(tmp_path: Path) -
                  str(GC5 / "external_loads.mot"), "--side", "left", "--mass", "75",
                  "--height", "1.8", "--out", str(tmp_path / "leg"), "--joint", "contact",
                  "--quiet"]) == 2  # the leg set has no contact model: a clear error
+
+
+@needs_gc5
+def test_leg_table_equals_the_per_sample_path_on_the_trial() -> None:
+    """leg_table's batched geometry and Hill capacity give the per-sample path's answers: the
+    same statuses and optima to 1e-9, and the same forces where the optimum is unique (J1,
+    J4, J5 here; J2 and J4max have ties, whose vertex even the same code does not repeat)."""
+    from kneepin.limb.leg_allocation import LegAllocator, leg_table
+    from kneepin.limb.solve import motion_inputs
+    from kneepin.model.leg_muscles import LegMuscleSet
+
+    inputs = motion_inputs(GC5 / "kinematics.mot", GC5 / "external_loads.mot", "left", 75.0,
+                           1.8)
+    frames = slice(0, None, 3)
+    muscles, criteria = LegMuscleSet(inputs.leg), ("J1", "J2", "J3", "J4", "J4max", "J5")
+    time_s = inputs.time_s[frames]
+    table = leg_table(muscles, inputs.leg_q[frames], inputs.leg_v[frames],
+                      inputs.chain[frames], inputs.knee_wrench[frames], criteria,
+                      ("3d", "sagittal"), True, 0.61e6, 75.0 * G, time_s,
+                      inputs.coordinates[frames, 9:12], {})
+    for criterion in criteria:
+        for planes in ("3d", "sagittal"):
+            allocator = LegAllocator(muscles, criterion, planes)
+            rows = table[(table["criterion"] == criterion) & (table["planes"] == planes)]
+            for k, (q, v, wrench) in enumerate(zip(inputs.leg_q[frames], inputs.leg_v[frames],
+                                                   inputs.chain[frames])):
+                geometry = muscles.geometry(q)
+                capacity = muscles.hill_capacity(geometry, v)
+                one = allocator.solve(geometry, wrench, capacity)
+                row = rows.iloc[k]
+                assert row["status"] == one.status
+                assert row["objective"] == pytest.approx(one.objective, rel=1e-9, abs=1e-12)
+                if criterion in ("J1", "J4", "J5"):
+                    forces = row[list(muscles.names)].to_numpy(float)
+                    np.testing.assert_allclose(forces, one.forces_n, rtol=0,
+                                               atol=1e-9 * np.max(np.abs(one.forces_n)))
+    assert (table["status"] == "solved").mean() > 0.9

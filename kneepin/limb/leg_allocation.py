@@ -139,10 +139,13 @@ def leg_table(muscles: LegMuscleSet, q: np.ndarray, v_leg: np.ndarray,
     allocators = {(c, p): LegAllocator(muscles, c, p, reserves, max_stress_pa)
                   for c in criteria for p in planes}
     hill = any(a.criterion.uses_activation for a in allocators.values())
+    # geometry and Hill capacity: the same for every criterion and planes, all frames at once
+    geometries = muscles.geometries(q)
+    active, passive = muscles.hill_capacities(geometries, v_leg) if hill else (None, None)
     solved: dict[tuple[str, str], list[LegAllocation]] = {k: [] for k in allocators}
     for i in range(len(time_s)):
-        geometry = muscles.geometry(q[i])
-        capacity = muscles.hill_capacity(geometry, v_leg[i]) if hill else None
+        geometry = geometries.at(i)
+        capacity = (active[i], passive[i]) if hill else None
         for key, allocator in allocators.items():
             solved[key].append(allocator.solve(geometry, chain[i], capacity))
         if progress is not None:

@@ -8,7 +8,8 @@ the path while their coordinate (knee flexion or hip flexion, kneepin's signs) i
 range; the quadriceps' moving tibial points follow knee flexion (the table is the right leg's,
 mirrored z -> -z for the left, scaled with the leg).
 
-Geometry at q (:meth:`LegMuscleSet.geometry`): straight-line path lengths, the generalized
+Geometry at q (:meth:`LegMuscleSet.geometry`; a whole motion at once with
+:meth:`LegMuscleSet.geometries`): straight-line path lengths, the generalized
 moment arms ``-dL/dq`` over the seven leg coordinates (hip flexion, adduction, rotation, knee
 flexion, varus, rotation, ankle) from Pinocchio frame Jacobians, and for each line that
 crosses the knee (the segment from its last pelvis/femur point to the next tibia/foot/toes
@@ -66,6 +67,37 @@ class LegMuscleGeometry:
     moment_arms_m: np.ndarray
     crosses_knee: np.ndarray
     knee_directions: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class LegMuscleGeometries:
+    """The leg muscle set at N configurations: :class:`LegMuscleGeometry`'s arrays with a
+    leading sample axis (lengths_m (N, n), moment_arms_m (N, 7, n), crosses_knee (N, n),
+    knee_directions (N, 3, n))."""
+
+    lengths_m: np.ndarray
+    moment_arms_m: np.ndarray
+    crosses_knee: np.ndarray
+    knee_directions: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.lengths_m)
+
+    def at(self, i: int) -> LegMuscleGeometry:
+        """Sample i as a :class:`LegMuscleGeometry`."""
+        return LegMuscleGeometry(self.lengths_m[i], self.moment_arms_m[i],
+                                 self.crosses_knee[i], self.knee_directions[i])
+
+
+@dataclass(frozen=True)
+class _Segments:
+    """The path segments of one set of active points, by rank along the paths: entry j
+    holds, for every line with more than j segments, (line, first point, second point)
+    (indices into the flat point list); ``knee`` the segment of each knee-crossing line
+    where it crosses the knee."""
+
+    by_rank: tuple[tuple[np.ndarray, np.ndarray, np.ndarray], ...]
+    knee: tuple[np.ndarray, np.ndarray, np.ndarray]
 
 
 class LegMuscleSet:
@@ -155,6 +187,128 @@ class LegMuscleSet:
             arms[:, i] = -d_length
         return LegMuscleGeometry(lengths, arms, crosses, directions)
 
+    def geometries(self, q: np.ndarray) -> LegMuscleGeometries:
+        """:meth:`geometry` at every configuration of q (N, nq), vectorized over samples and
+        lines: Pinocchio runs once per sample for the kinematics and the Jacobians of the
+        four joints that carry path points; every point's position and Jacobian follow from
+        its (fixed) placement on its joint, the quadriceps' moving points from the tibia."""
+        q = np.atleast_2d(np.asarray(q, float))
+        positions, jacobians, tibia_rotation = self._point_kinematics(q)
+        active = self._active_points(q)
+        n_samples, n = len(q), self.n_muscles
+        lengths, d_length = np.zeros((n_samples, n)), np.zeros((n_samples, 7, n))
+        crosses, directions = np.zeros((n_samples, n), bool), np.zeros((n_samples, 3, n))
+        patterns, which = np.unique(active, axis=0, return_inverse=True)
+        for k, pattern in enumerate(patterns):
+            samples = np.flatnonzero(which.ravel() == k)
+            segments = self._segments(pattern)
+            P, J = positions[samples], jacobians[samples]
+            g_lengths, g_d_length = lengths[samples], d_length[samples]
+            for line, a, b in segments.by_rank:  # in path order, as geometry() sums them
+                segment = P[:, b] - P[:, a]
+                length = np.sqrt(np.einsum("ski,ski->sk", segment, segment))
+                g_lengths[:, line] += length
+                g_d_length[:, :, line] += np.einsum(
+                    "ski,skij->sjk", segment / length[..., None], J[:, b] - J[:, a])
+            lengths[samples], d_length[samples] = g_lengths, g_d_length
+            line, a, b = segments.knee
+            segment = P[:, b] - P[:, a]
+            unit = -segment / np.sqrt(np.einsum("ski,ski->sk", segment, segment))[..., None]
+            g_crosses, g_directions = crosses[samples], directions[samples]
+            g_crosses[:, line] = True
+            g_directions[:, :, line] = np.einsum("sji,skj->sik", tibia_rotation[samples], unit)
+            crosses[samples], directions[samples] = g_crosses, g_directions
+        return LegMuscleGeometries(lengths, -d_length, crosses, directions)
+
+    def _flat_points(self) -> list[LegPoint]:
+        """Every path point, line after line in :attr:`names` order."""
+        return [p for name in self.names for p in self.paths[name]]
+
+    def _point_kinematics(self, q: np.ndarray):
+        """World positions (N, P, 3), d(position)/d(leg coordinates) (N, P, 3, 7) of every
+        path point (:meth:`_flat_points`), and the tibia frame's rotation (N, 3, 3)."""
+        model, data = self.leg.model, self.leg.data
+        points = self._flat_points()
+        parents = np.array([model.frames[p.frame_id].parentJoint for p in points])
+        joints, joint_of_point = np.unique(parents, return_inverse=True)
+        local = np.array([model.frames[p.frame_id].placement.translation for p in points])
+        tibia_id = self.leg.frame_ids["tibia"]
+        n_samples = len(q)
+        joint_rotation = np.zeros((n_samples, len(joints), 3, 3))
+        joint_translation = np.zeros((n_samples, len(joints), 3))
+        joint_jacobian = np.zeros((n_samples, len(joints), 6, 7))
+        tibia_rotation, tibia_translation = np.zeros((n_samples, 3, 3)), np.zeros((n_samples, 3))
+        tibia_jacobian = np.zeros((n_samples, 6, 7))
+        for s in range(n_samples):
+            pin.computeJointJacobians(model, data, q[s])
+            for k, joint in enumerate(joints.tolist()):
+                joint_rotation[s, k] = data.oMi[joint].rotation
+                joint_translation[s, k] = data.oMi[joint].translation
+                joint_jacobian[s, k] = pin.getJointJacobian(
+                    model, data, joint, pin.LOCAL_WORLD_ALIGNED)[:, self._v_slice]
+            tibia = pin.updateFramePlacement(model, data, tibia_id)
+            tibia_rotation[s], tibia_translation[s] = tibia.rotation, tibia.translation
+            tibia_jacobian[s] = pin.getFrameJacobian(model, data, tibia_id,
+                                                     pin.LOCAL_WORLD_ALIGNED)[:, self._v_slice]
+        offset = np.einsum("spij,pj->spi", joint_rotation[:, joint_of_point], local)
+        positions = joint_translation[:, joint_of_point] + offset
+        jacobians = _point_jacobians(joint_jacobian[:, joint_of_point], offset)
+        flexion = q[:, self._q_index["knee_flexion"]]
+        for i, p in enumerate(points):
+            if p.moving:
+                offset = np.einsum("sij,sj->si", tibia_rotation, self._moving[p.moving](flexion))
+                positions[:, i] = tibia_translation + offset
+                jacobians[:, i] = _point_jacobians(tibia_jacobian, offset)
+                jacobians[:, i, :, 3] += np.einsum(
+                    "sij,sj->si", tibia_rotation, self._moving[p.moving](flexion, 1))
+        return positions, jacobians, tibia_rotation
+
+    def _active_points(self, q: np.ndarray) -> np.ndarray:
+        """Whether each path point is in its line's path at each sample, (N, P) bool."""
+        points = self._flat_points()
+        active = np.ones((len(q), len(points)), bool)
+        for i, p in enumerate(points):
+            if p.coordinate:
+                value = q[:, self._q_index[p.coordinate]]
+                active[:, i] = (p.active[0] - TOLERANCE_RAD <= value) & \
+                    (value <= p.active[1] + TOLERANCE_RAD)
+        return active
+
+    def _segments(self, active: np.ndarray) -> _Segments:
+        """The path segments (:class:`_Segments`) of the points ``active`` (P,) marks."""
+        points, ranks, knee = self._flat_points(), [], ([], [], [])
+        start = 0
+        for line, name in enumerate(self.names):
+            indices = [start + j for j in range(len(self.paths[name])) if active[start + j]]
+            start += len(self.paths[name])
+            for rank, (a, b) in enumerate(zip(indices[:-1], indices[1:])):
+                if rank == len(ranks):
+                    ranks.append(([], [], []))
+                for column, value in zip(ranks[rank], (line, a, b)):
+                    column.append(value)
+            for a, b in zip(indices[:-1], indices[1:]):
+                if points[a].body in PROXIMAL and points[b].body in DISTAL:
+                    for column, value in zip(knee, (line, a, b)):
+                        column.append(value)
+                    break
+        return _Segments(tuple(tuple(np.array(c, int) for c in r) for r in ranks),
+                         tuple(np.array(c, int) for c in knee))
+
+    def hill_capacities(self, geometries: LegMuscleGeometries, v_leg: np.ndarray,
+                        curves: str = "thelen2003") -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`hill_capacity` at every sample: active and passive (N, n) [N] from the
+        geometries and the leg coordinates' velocities v_leg (N, 7) [rad/s], one Hill call
+        per line over all samples."""
+        speeds = -np.einsum("sjn,sj->sn", geometries.moment_arms_m, np.asarray(v_leg, float))
+        lengths = geometries.lengths_m
+        active, passive = np.zeros(lengths.shape), np.zeros(lengths.shape)
+        for i, params in enumerate(self.hill):
+            taut = lengths[:, i] > params.tendon_slack_length_m  # slack: no force
+            if np.any(taut):
+                capacity = force_capacity(params, lengths[taut, i], speeds[taut, i], curves)
+                active[taut, i], passive[taut, i] = capacity.active_n, capacity.passive_n
+        return active, passive
+
     def hill_capacity(self, geometry: LegMuscleGeometry, v_leg: np.ndarray,
                       curves: str = "thelen2003") -> tuple[np.ndarray, np.ndarray]:
         """Active capacity per unit activation and passive force of each line [N], (n,) each,
@@ -186,3 +340,13 @@ class LegMuscleSet:
                                        pin.LOCAL_WORLD_ALIGNED)[:3, self._v_slice]
             cache[p.frame_id] = (data.oMf[p.frame_id].translation.copy(), jac)
         return cache[p.frame_id]
+
+
+def _point_jacobians(frame_jacobian: np.ndarray, offset: np.ndarray) -> np.ndarray:
+    """d(point)/dq (..., 3, 7) of points at ``offset`` (..., 3) [m] (world axes) from a frame
+    whose LOCAL_WORLD_ALIGNED Jacobian is ``frame_jacobian`` (..., 6, 7): J_v - [offset]x J_w."""
+    x, y, z = offset[..., 0], offset[..., 1], offset[..., 2]
+    zero = np.zeros_like(x)
+    skew = np.stack([np.stack([zero, -z, y], -1), np.stack([z, zero, -x], -1),
+                     np.stack([-y, x, zero], -1)], -2)
+    return frame_jacobian[..., :3, :] - skew @ frame_jacobian[..., 3:, :]
