@@ -1,13 +1,17 @@
-"""Time ``kneepin motion``'s stages on a motion, and its leg-set solves against scipy HiGHS.
+"""Time ``kneepin motion``'s stages on a motion, the leg set's cost per sample against the
+seed set's, and its J1 solves against scipy HiGHS.
 
 Stages (wall-clock, ``time.perf_counter``): reading and filtering the files, the plates, the
-chain states and inverse dynamics of both legs ("inputs"); then, for each muscle set and
-criterion, all frames in both kinematic models ("solve": geometry + problem + solve, as the
-command runs them). Baseline measured in the same run: the leg set's J1 problems of every
-frame (the same matrices, bounds and penalized reserves) solved by
-``scipy.optimize.linprog(method="highs")``, against kneepin's warm-started ProxSuite back end
-on exactly those problems. The issue's target: one gait cycle, all criteria and both
-kinematic models in under 2 s of solving.
+chain states and inverse dynamics of both legs ("inputs"); then, for each criterion, all
+frames in both kinematic models (3-D and sagittal: geometry + Hill capacity + problem +
+solve, as the command runs them), once with the seed set (the ten knee lines) and once with
+the leg set (43 lines over hip, knee and ankle), the median of ``--repeats`` runs each. The
+cost per sample is that time over frames x 2 models; issue 12's target: leg / seed < 3 for
+every criterion, measured in the same run. Then every criterion of each set in one call (the
+command shares the geometry between criteria; target: < 1 s of solving for a gait cycle).
+Baseline measured in the same run: the leg set's J1 problems of every frame (the same
+matrices, bounds and penalized reserves) solved by ``scipy.optimize.linprog(method="highs")``,
+against kneepin's warm-started ProxSuite back end on exactly those problems.
 
     python scripts/bench_motion.py            # the shared Grand Challenge trial
     python scripts/bench_motion.py --kinematics IK.mot --external-loads LOADS.mot --side right
@@ -23,8 +27,9 @@ import numpy as np
 
 GC5 = Path(__file__).resolve().parents[2] / "shared" / "validation" / "grand-challenge-gc5" / \
     "PS_ngait_og_ss3"
-SEED_CRITERIA = ("J1", "J2", "J3", "J4", "J4max", "J5")
-LEG_CRITERIA = SEED_CRITERIA
+CRITERIA = ("J1", "J2", "J3", "J4", "J4max", "J5")
+PLANES = ("3d", "sagittal")
+TARGET_RATIO = 3.0  # issue 12: leg set < 3x the seed set per sample
 
 
 def _highs_versus_kneepin(inputs, leg_set) -> tuple[float, float, float]:
@@ -61,6 +66,40 @@ def _highs_versus_kneepin(inputs, leg_set) -> tuple[float, float, float]:
     return t_highs, t_kneepin, worst
 
 
+def _median_seconds(run, repeats: int) -> float:
+    """Median of the seconds that ``repeats`` calls of run() report."""
+    return float(np.median([run() for _ in range(max(repeats, 1))]))
+
+
+def _seed(inputs, args, criteria) -> float:
+    """Seconds for the seed set's table (ten knee lines) on every frame, both models, as the
+    command runs it (on a fresh knee model, loaded before the clock starts: seed_table scales
+    and poses it)."""
+    from kneepin.limb.seed_allocation import seed_table
+    from kneepin.limb.solve import GAIT_POSTURE
+    from kneepin.model.knee import load_knee_model
+
+    knee = load_knee_model(GAIT_POSTURE, body_mass_kg=args.mass)
+    start = time.perf_counter()
+    seed_table(knee, args.height, inputs.coordinates[:, 9:12], inputs.coordinates[:, 6:9],
+               inputs.knee_wrench, inputs.knee_qd, criteria, PLANES, True, 0.61e6,
+               inputs.time_s, {"cycle_percent": inputs.time_s})
+    return time.perf_counter() - start
+
+
+def _leg(inputs, args, leg_set, criteria) -> float:
+    """Seconds for the leg set's table (43 lines, hip + knee + ankle) on every frame, both
+    models."""
+    from kneepin.limb.leg_allocation import leg_table
+    from kneepin.model.knee import STANDARD_GRAVITY
+
+    start = time.perf_counter()
+    leg_table(leg_set, inputs.leg_q, inputs.leg_v, inputs.chain, inputs.knee_wrench, criteria,
+              PLANES, True, 0.61e6, args.mass * STANDARD_GRAVITY, inputs.time_s,
+              inputs.coordinates[:, 9:12], {"cycle_percent": inputs.time_s})
+    return time.perf_counter() - start
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -69,11 +108,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--side", default="left")
     parser.add_argument("--mass", type=float, default=75.0)
     parser.add_argument("--height", type=float, default=1.8)
+    parser.add_argument("--repeats", type=int, default=3,
+                        help="runs per timing, the median kept (default 3)")
     args = parser.parse_args(argv)
-    from kneepin.limb.leg_allocation import leg_table
-    from kneepin.limb.seed_allocation import seed_table
-    from kneepin.limb.solve import GAIT_POSTURE, motion_inputs
-    from kneepin.model.knee import load_knee_model
+    from kneepin.limb.solve import motion_inputs
     from kneepin.model.leg_muscles import LegMuscleSet
 
     start = time.perf_counter()
@@ -81,29 +119,22 @@ def main(argv: list[str] | None = None) -> int:
                            args.height)
     print(f"{len(inputs.time_s)} frames; inputs (read, filter, plates, both legs' chain "
           f"inverse dynamics): {time.perf_counter() - start:.2f} s")
-    q_knee = inputs.coordinates[:, 9:12]
-    extra = {"cycle_percent": inputs.time_s}
-    print(f"{'muscles':<8} {'criterion':<9} {'solve, 3d + sagittal [s]':>25}")
-    total = {"seed": 0.0, "leg": 0.0}
     leg_set = LegMuscleSet(inputs.leg)
-    for muscles, criteria in (("seed", SEED_CRITERIA), ("leg", LEG_CRITERIA)):
-        for criterion in criteria:
-            knee = load_knee_model(GAIT_POSTURE, body_mass_kg=args.mass)
-            start = time.perf_counter()
-            if muscles == "seed":
-                seed_table(knee, args.height, q_knee, inputs.coordinates[:, 6:9],
-                           inputs.knee_wrench, inputs.knee_qd, (criterion,),
-                           ("3d", "sagittal"), True, 0.61e6, inputs.time_s, extra)
-            else:
-                leg_table(leg_set, inputs.leg_q, inputs.leg_v, inputs.chain, inputs.knee_wrench,
-                          (criterion,), ("3d", "sagittal"), True, 0.61e6, knee.body_weight_n,
-                          inputs.time_s, q_knee, extra)
-            seconds = time.perf_counter() - start
-            total[muscles] += seconds
-            print(f"{muscles:<8} {criterion:<9} {seconds:25.2f}")
-    print(f"all criteria, both models: seed {total['seed']:.2f} s, leg {total['leg']:.2f} s "
-          "(target: < 2 s for a gait cycle; criteria share nothing here, the command shares "
-          "the geometry between them)")
+    n_samples = len(inputs.time_s) * len(PLANES)
+    print(f"per sample = median of {args.repeats} runs over {len(inputs.time_s)} frames x "
+          f"{len(PLANES)} models; target leg / seed < {TARGET_RATIO:g}")
+    print(f"{'criterion':<9} {'seed [us]':>10} {'leg [us]':>10} {'leg / seed':>11}")
+    for criterion in CRITERIA:
+        seed = _median_seconds(lambda c=criterion: _seed(inputs, args, (c,)), args.repeats)
+        leg = _median_seconds(lambda c=criterion: _leg(inputs, args, leg_set, (c,)),
+                              args.repeats)
+        ratio = leg / seed
+        print(f"{criterion:<9} {1e6 * seed / n_samples:10.0f} {1e6 * leg / n_samples:10.0f} "
+              f"{ratio:11.2f}{'' if ratio < TARGET_RATIO else '  (target missed)'}")
+    seed = _median_seconds(lambda: _seed(inputs, args, CRITERIA), args.repeats)
+    leg = _median_seconds(lambda: _leg(inputs, args, leg_set, CRITERIA), args.repeats)
+    print(f"all criteria, both models, one call each (as kneepin motion runs them): seed "
+          f"{seed:.2f} s, leg {leg:.2f} s (target: < 1 s of solving for a gait cycle)")
     t_highs, t_kneepin, worst = _highs_versus_kneepin(inputs, leg_set)
     print(f"leg set J1 3d, {len(inputs.time_s)} problems: kneepin {t_kneepin:.3f} s, scipy "
           f"HiGHS {t_highs:.3f} s (HiGHS / kneepin = {t_highs / t_kneepin:.1f}); worst "

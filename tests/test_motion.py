@@ -275,10 +275,15 @@ def test_bench_motion_script_runs(tmp_path: Path, capsys) -> None:
     spec.loader.exec_module(bench)
     ik, grf = standing_files(tmp_path)
     assert bench.main(["--kinematics", str(ik), "--external-loads", str(grf), "--side",
-                       "right", "--mass", "70"]) == 0
+                       "right", "--mass", "70", "--repeats", "1"]) == 0
     out = capsys.readouterr().out
     assert out.startswith("60 frames; inputs")
-    assert "all criteria, both models: seed" in out
+    lines = {line.split()[0]: line.split() for line in out.splitlines() if line.strip()}
+    for criterion in bench.CRITERIA:  # seed and leg us per sample, and their ratio
+        seed_us, leg_us, ratio = map(float, lines[criterion][1:4])
+        assert seed_us > 0 and leg_us > 0
+        assert ratio == pytest.approx(leg_us / seed_us, rel=0.01, abs=0.01)
+    assert "all criteria, both models, one call each (as kneepin motion runs them): seed" in out
     worst = float(out.rsplit("worst relative objective difference ", 1)[1].strip())
     assert worst < 1e-6
 
