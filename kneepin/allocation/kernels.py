@@ -318,9 +318,9 @@ def newton_on_active_set(A, b, c, h, cubic, lb, ub, at_lb, at_ub, start, floor, 
             elif at_ub[j]:
                 x[j] = ub[j]
         status, converged = _newton(A, b, c, h, cubic, free, x, floor)
-        if status != OPTIMAL:
-            return status, x, at_lb, at_ub
-        outside = False
+        if status == SINGULAR or not np.isfinite(x).all():
+            return (SINGULAR if status == SINGULAR else OUTSIDE), x, at_lb, at_ub
+        outside = False  # (a diverged run has left the box: its variables get fixed)
         for j in range(k):
             if x[j] < lb[j] - BOX_TOL or x[j] > ub[j] + BOX_TOL:
                 outside = True

@@ -158,11 +158,11 @@ def _capacity(lengths, speeds, f0, l_opt, l_ts, thickness, v_max, to_lines):
 
 
 @njit(cache=True)
-def _valid(x, lo, hi):
-    """x finite and within [lo, hi] (elementwise)."""
-    for k in range(len(x)):  # noqa: SIM110 (a loop: numba compiles no all() of a generator)
-        if not (lo[k] <= x[k] <= hi[k]):  # False for NaN
-            return False
+def _valid(q, v, a, q_lo, q_hi):
+    """q, v and a finite, q within [q_lo, q_hi]."""
+    for k in range(3):
+        if not (np.isfinite(v[k]) and np.isfinite(a[k]) and q_lo[k] <= q[k] <= q_hi[k]):
+            return False  # (a NaN q fails the comparison)
     return True
 
 
@@ -221,8 +221,7 @@ def tick(q, v, a, q_lo, q_hi, rotation, centre, jacobian, tau_unloaded, wrench_u
         -2 if q, v or a is not finite or q is outside the limits), the criterion's value and
         whether the residual is within the tolerance.
     """
-    if not (_valid(q, q_lo, q_hi) and _valid(v, np.full(3, -np.inf), np.full(3, np.inf))
-            and _valid(a, np.full(3, -np.inf), np.full(3, np.inf))):
+    if not _valid(q, v, a, q_lo, q_hi):
         return -2, np.nan, False
     # --- the wrench: the unloaded tibia's, less the external load
     load_total = np.empty(6)

@@ -1,0 +1,292 @@
+"""The compiled tick (kneepin.allocation.tick) and kernels (kneepin.allocation.kernels).
+
+* the compiled tick gives the numbers of the general per-sample path (numpy geometry,
+  build_problem, ProxSuiteSolver) sample by sample, for J1-J5, 3-D and sagittal, feasible
+  and infeasible loads, and serves nearly every tick of a feasible trial;
+* its wrench (the load added linearly to Pinocchio's unloaded RNEA) equals RNEA with the load
+  as fext; its bad-input errors are the general path's;
+* a muscle set whose constants change (scaled lengths) is followed;
+* the kernels against independent solvers: the boxed dual simplex against HiGHS from
+  arbitrary (primal and dual infeasible) bases, the active-set Newton against cvxpy.
+"""
+
+from __future__ import annotations
+
+import cvxpy as cp
+import numpy as np
+import pytest
+from scipy.optimize import linprog
+
+import kneepin
+from kneepin.allocation import allocator as allocator_module
+from kneepin.allocation import kernels
+from kneepin.allocation.active_set import BOUND_TOL, CUBIC_HESSIAN_FLOOR, KKT_TOL
+from kneepin.allocation.allocator import Allocator
+from kneepin.dynamics import ExternalLoad, knee_wrench
+from kneepin.exceptions import InputError, JointLimitError
+from kneepin.model.muscles import MuscleSet
+
+CRITERIA = ("J1", "J2", "J3", "J4", "J5")
+PAD_POINT_M = np.array([0.03, -0.35, 0.0])
+
+
+def _trial(n: int = 80, peak_nm: float = 30.0):
+    """Flexion 5 -> 85 -> 5 deg with coupled varus and rotation, 60 deg/s, a pad load that
+    flexes then extends the knee (the benchmark's trial, smaller)."""
+    t = np.linspace(0.0, 2 * 80 / 60, n)
+    half = t[-1] / 2
+    flexion = np.deg2rad(5 + 60 * np.where(t < half, t, 2 * half - t))
+    q = np.stack([flexion, flexion * 3 / 90, flexion * 11 / 90], axis=1)
+    qd = np.gradient(q, t, axis=0)
+    qdd = np.gradient(qd, t, axis=0)
+    progress = np.sin(np.pi * (flexion - flexion.min()) / np.ptp(flexion))
+    moment = np.where(t < half, peak_nm, -1.6 * peak_nm) * progress
+    force_x = moment / -PAD_POINT_M[1]
+    loads = [ExternalLoad([fx, 0.02 * abs(fx), 0.05 * fx], PAD_POINT_M, [0.0, 0.3, 0.0])
+             for fx in force_x]
+    return q, qd, qdd, loads
+
+
+@pytest.fixture(scope="module")
+def feasible_muscles(knee):
+    """The seed set's 2 mm tendon axial arm: the benchmark trial is feasible for J1-J5."""
+    return MuscleSet(knee, tendon_axial_arm_m=2e-3)
+
+
+def _assert_same(fast, general):
+    assert fast.status == general.status
+    scale = max(1.0, float(np.max(np.abs(np.nan_to_num(general.forces_n)))))
+    np.testing.assert_allclose(fast.forces_n, general.forces_n, rtol=0, atol=1e-9 * scale)
+    np.testing.assert_allclose(fast.reaction_n, general.reaction_n, rtol=0, atol=1e-9 * scale)
+    np.testing.assert_allclose(fast.residual_nm, general.residual_nm, rtol=0, atol=1e-9)
+    if general.found:
+        assert fast.objective == pytest.approx(general.objective, rel=1e-9, abs=1e-12)
+    if general.activations is not None:
+        np.testing.assert_allclose(fast.activations, general.activations, rtol=0, atol=1e-9)
+    fp, gp = fast.problem, general.problem
+    for name in ("A", "b", "c", "lb", "ub", "row_scale"):
+        np.testing.assert_allclose(getattr(fp.qp, name), getattr(gp.qp, name), rtol=1e-12,
+                                   atol=1e-14)
+    for name in ("tibial_points", "directions", "moments_in_tibia", "axes_in_tibia",
+                 "moment_arms"):
+        np.testing.assert_allclose(getattr(fp.geometry, name), getattr(gp.geometry, name),
+                                   rtol=0, atol=1e-13)
+    np.testing.assert_allclose(fp.geometry.path_lengths, gp.geometry.path_lengths, rtol=0,
+                               atol=1e-13)
+    np.testing.assert_allclose(fp.scale_n, gp.scale_n, rtol=1e-12)
+    np.testing.assert_allclose(fp.offset_n, gp.offset_n, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(fp.tau_nm, gp.tau_nm, rtol=0, atol=1e-10)
+
+
+def _count_general(monkeypatch) -> list:
+    """Record the ticks the compiled path hands to solve_problem."""
+    calls = []
+    original = allocator_module.solve_problem
+
+    def spy(problem, solver=None):
+        calls.append(problem)
+        return original(problem, solver)
+
+    monkeypatch.setattr(allocator_module, "solve_problem", spy)
+    return calls
+
+
+@pytest.mark.parametrize("planes", ["3d", "sagittal"])
+@pytest.mark.parametrize("criterion", CRITERIA)
+def test_the_compiled_tick_equals_the_general_path(knee, feasible_muscles, criterion, planes,
+                                                   monkeypatch):
+    fast = Allocator(knee, criterion, planes, muscles=feasible_muscles)
+    general = Allocator(knee, criterion, planes, muscles=feasible_muscles)
+    general.fast = None
+    assert fast.fast is not None
+    q, qd, qdd, loads = _trial()
+    handed = _count_general(monkeypatch)
+    for i in range(len(q)):
+        a = fast.step(q[i], qd[i], qdd[i], loads[i])
+        b = general.step(q[i], qd[i], qdd[i], loads[i])
+        _assert_same(a, b)
+        assert a.status == "solved"
+    # the general path ran for the reference allocator on every tick, and for the fast
+    # one only where its warm start could not certify the answer (the first tick, a few
+    # changes of active set for the cubic)
+    served = 1 - (len(handed) - len(q)) / len(q)
+    assert served >= (0.9 if criterion in ("J3", "J5") else 0.97), served
+
+
+@pytest.mark.parametrize("criterion", ["J1", "J4"])
+def test_the_compiled_tick_hands_infeasible_ticks_to_the_general_path(knee, criterion):
+    """With the model's 8.7 mm tendon axial arm, near extension the 3-D muscles cannot hold
+    the rotation: the statuses and shortfalls are the general path's."""
+    fast = Allocator(knee, criterion, "3d")
+    general = Allocator(knee, criterion, "3d")
+    general.fast = None
+    q, qd, qdd, loads = _trial(peak_nm=60.0)
+    statuses = set()
+    for i in range(len(q)):
+        a = fast.step(q[i], qd[i], qdd[i], loads[i])
+        b = general.step(q[i], qd[i], qdd[i], loads[i])
+        _assert_same(a, b)
+        np.testing.assert_allclose(a.shortfall_nm, b.shortfall_nm, rtol=1e-9, atol=1e-9)
+        statuses.add(a.status)
+    assert statuses == {"solved", "infeasible"}
+
+
+def test_the_compiled_wrench_equals_rnea_with_the_loads(knee):
+    q, v, a = np.deg2rad([50.0, 2.0, 8.0]), np.array([1.1, -0.2, 0.4]), np.array([3.0, 1, -2])
+    loads = [ExternalLoad([30.0, -20.0, 5.0], [0.02, -0.3, 0.01], [0.5, 1.0, -0.2]),
+             ExternalLoad([-8.0, 4.0, 2.0], [0.0, -0.38, -0.02])]
+    for case in (loads, loads[:1], []):
+        result = Allocator(knee, "J1").step(q, v, a, case)
+        expected = knee_wrench(knee, q, v, a, case)
+        wrench = result.problem.wrench
+        np.testing.assert_allclose(wrench.force_in_tibia_n, expected.force_in_tibia_n,
+                                   rtol=0, atol=1e-10)
+        np.testing.assert_allclose(wrench.moment_in_tibia_nm, expected.moment_in_tibia_nm,
+                                   rtol=0, atol=1e-10)
+        np.testing.assert_allclose(wrench.tau_nm, expected.tau_nm, rtol=0, atol=1e-10)
+
+
+@pytest.mark.parametrize("q, qd, error", [
+    ([np.nan, 0.0, 0.0], None, InputError),
+    ([0.5, 0.0], None, InputError),
+    ("abc", None, InputError),
+    ([np.deg2rad(150.0), 0.0, 0.0], None, JointLimitError),
+    ([0.5, 0.0, 0.0], [0.0, np.inf, 0.0], InputError),
+    ([0.5, 0.0, 0.0], [0.0, 0.0], InputError),
+])
+def test_the_compiled_tick_raises_the_general_paths_errors(knee, q, qd, error):
+    fast, general = Allocator(knee, "J1"), Allocator(knee, "J1")
+    general.fast = None
+    with pytest.raises(error) as expected:
+        general.step(q, qd)
+    with pytest.raises(error) as got:
+        fast.step(q, qd)
+    assert str(got.value) == str(expected.value)
+
+
+def test_the_compiled_tick_takes_any_float_vector(knee):
+    """Lists, ints, read-only and strided arrays give the same answer (and compile nothing
+    new: the wrapper hands the kernel one kind of array)."""
+    allocator = Allocator(knee, "J1", "sagittal")
+    pad = ExternalLoad([-40.0, 0.0, 0.0], PAD_POINT_M)
+    reference = allocator.step(np.array([0.7, 0.0, 0.0]), loads=pad).forces_n
+    frozen = np.array([0.7, 0.0, 0.0])
+    frozen.flags.writeable = False
+    strided = np.array([[0.7, 9.0], [0.0, 9.0], [0.0, 9.0]])[:, 0]
+    for q in ([0.7, 0, 0], frozen, strided):
+        np.testing.assert_allclose(allocator.step(q, loads=pad).forces_n, reference, atol=1e-9)
+    assert allocator.step(np.array([1, 0, 0])).status == "solved"
+
+
+def test_the_compiled_tick_follows_a_muscle_set_that_changes(knee):
+    muscles = MuscleSet(knee, tendon_axial_arm_m=2e-3)
+    fast = Allocator(knee, "J4", "3d", muscles=muscles)
+    q, qd, qdd, loads = _trial(n=20)
+    for i in range(10):
+        fast.step(q[i], qd[i], qdd[i], loads[i])
+    muscles.scale_lengths(1.05)  # new splines, Hill parameters and capacities
+    general = Allocator(knee, "J4", "3d", muscles=muscles)
+    general.fast = None
+    statuses = []
+    for i in range(10, 20):
+        result = fast.step(q[i], qd[i], qdd[i], loads[i])
+        _assert_same(result, general.step(q[i], qd[i], qdd[i], loads[i]))
+        statuses.append(result.status)
+    assert statuses.count("solved") >= 5, statuses
+
+
+def test_the_public_api_uses_the_compiled_tick(knee):
+    assert kneepin.Allocator(knee, "J2").fast is not None
+    assert kneepin.Allocator(knee, "J1", reserves=True).fast is None
+    assert kneepin.Allocator(knee, "J4max").fast is None
+    assert kneepin.Allocator(knee, "J1", "contact").fast is None
+
+
+# ------------------------------------------------------------------------------ kernels
+def _random_lp(rng, m=3, k=12):
+    A = rng.normal(size=(m, k))
+    x_feasible = rng.uniform(0.1, 0.9, size=k)
+    return A, A @ x_feasible, rng.uniform(0.1, 1.0, size=k), np.zeros(k), np.ones(k)
+
+
+def test_the_boxed_dual_simplex_finds_highs_optimum_from_any_basis():
+    rng = np.random.default_rng(7)
+    optimal = 0
+    for _ in range(200):
+        A, b, c, lb, ub = _random_lp(rng)
+        basic = rng.choice(len(c), size=3, replace=False)
+        at_ub = rng.uniform(size=len(c)) < 0.5  # dual infeasible for many variables
+        status, x, _, _ = kernels.lp_from_basis(A, b, c, lb, ub, basic, at_ub, 100, KKT_TOL)
+        reference = linprog(c, A_eq=A, b_eq=b, bounds=list(zip(lb, ub)), method="highs")
+        assert reference.status == 0
+        if status == kernels.SINGULAR:
+            continue
+        assert status == kernels.OPTIMAL
+        optimal += 1
+        np.testing.assert_allclose(A @ x, b, atol=1e-11)
+        assert np.all(x >= lb) and np.all(x <= ub)
+        assert c @ x == pytest.approx(reference.fun, rel=1e-9)
+    assert optimal >= 190
+
+
+def test_the_boxed_dual_simplex_proves_an_infeasible_load():
+    rng = np.random.default_rng(3)
+    A, b, c, lb, ub = _random_lp(rng)
+    b = b + 50.0 * np.abs(A).sum(axis=1)  # beyond what any x in the box reaches
+    status, *_ = kernels.lp_from_basis(A, b, c, lb, ub, np.arange(3), np.zeros(len(c), bool),
+                                       100, KKT_TOL)
+    assert status == kernels.PRIMAL_INFEASIBLE
+
+
+def _cvxpy_optimum(A, b, c, h, cubic):
+    x = cp.Variable(len(c))
+    objective = cp.sum(cp.multiply(cubic, cp.power(x, 3))) + c @ x \
+        + cp.sum(cp.multiply(h / 2, cp.square(x)))
+    cp.Problem(cp.Minimize(objective), [A @ x == b, x >= 0, x <= 1]).solve(solver=cp.CLARABEL)
+    return x.value
+
+
+@pytest.mark.parametrize("kind", ["cubic", "qp"])
+def test_the_active_set_newton_finds_cvxpys_optimum(kind):
+    """From the previous problem's optimum and active set (as along a trial), the Newton path
+    finds the next problem's optimum (the load moved by ~10 %), changing its active set where
+    it must."""
+    rng = np.random.default_rng(11)
+    solved, changed = 0, 0
+    for _ in range(40):
+        A, b, c, lb, ub = _random_lp(rng, k=10)
+        c = np.zeros(10) if kind == "cubic" else c - 1.0
+        h = np.zeros(10) if kind == "cubic" else np.full(10, 2.0)
+        cubic = rng.uniform(0.2, 1.0, 10) if kind == "cubic" else np.zeros(10)
+        previous = _cvxpy_optimum(A, b, c, h, cubic)
+        b_next = b + A @ rng.normal(scale=0.1, size=10)
+        reference = _cvxpy_optimum(A, b_next, c, h, cubic)
+        if reference is None or not np.allclose(A @ reference, b_next, atol=1e-7):
+            continue  # the moved load is infeasible, or cvxpy did not solve it
+        at_lb, at_ub = previous <= 1e-6, previous >= 1 - 1e-6
+        status, y, lower, upper = kernels.newton_on_active_set(
+            A, b_next, c, h, cubic, lb, ub, at_lb, at_ub, np.clip(previous, 0, 1),
+            CUBIC_HESSIAN_FLOOR, KKT_TOL, BOUND_TOL, False, 10)
+        if status != kernels.OPTIMAL:
+            continue  # the caller hands it to ProxSuite
+        solved += 1
+        changed += bool(np.any(lower != at_lb) or np.any(upper != at_ub))
+        np.testing.assert_allclose(A @ y, b_next, atol=1e-11)
+        np.testing.assert_allclose(y, reference, atol=1e-4)  # cvxpy is a cone solver
+        best = np.clip(reference, lb, ub)
+        assert cubic @ y**3 + c @ y + 0.5 * h @ y**2 \
+            <= cubic @ best**3 + c @ best + 0.5 * h @ best**2 + 1e-7
+    assert solved >= 30 and changed >= 5, (solved, changed)
+
+
+def test_the_active_set_newton_rejects_a_point_it_cannot_certify():
+    """An active set with a wrong multiplier and no changes allowed is NOT_OPTIMAL."""
+    rng = np.random.default_rng(5)
+    A, b, c, lb, ub = _random_lp(rng, k=10)
+    h = np.full(10, 2.0)
+    at_lb = np.zeros(10, bool)
+    at_lb[:4] = True  # four variables pinned at zero that the optimum wants positive
+    status, *_ = kernels.newton_on_active_set(A, b, -np.ones(10), h, np.zeros(10), lb, ub,
+                                              at_lb, np.zeros(10, bool), np.full(10, 0.5),
+                                              CUBIC_HESSIAN_FLOOR, KKT_TOL, BOUND_TOL, False, 0)
+    assert status in (kernels.NOT_OPTIMAL, kernels.OUTSIDE)
