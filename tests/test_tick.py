@@ -12,6 +12,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import cvxpy as cp
 import numpy as np
 import pytest
@@ -242,7 +244,10 @@ def _cvxpy_optimum(A, b, c, h, cubic):
     x = cp.Variable(len(c))
     objective = cp.sum(cp.multiply(cubic, cp.power(x, 3))) + c @ x \
         + cp.sum(cp.multiply(h / 2, cp.square(x)))
-    cp.Problem(cp.Minimize(objective), [A @ x == b, x >= 0, x <= 1]).solve(solver=cp.CLARABEL)
+    with warnings.catch_warnings():  # "may be inaccurate": the caller checks A x = b
+        warnings.simplefilter("ignore", UserWarning)
+        cp.Problem(cp.Minimize(objective), [A @ x == b, x >= 0, x <= 1]).solve(
+            solver=cp.CLARABEL)
     return x.value
 
 
