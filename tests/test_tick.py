@@ -197,6 +197,22 @@ def test_the_compiled_tick_follows_a_muscle_set_that_changes(knee):
     assert statuses.count("solved") >= 5, statuses
 
 
+def test_the_compiled_tick_builds_whole_instances(knee):
+    """The classes it builds without __init__ have no __post_init__, and a result has every
+    field the class declares."""
+    import dataclasses
+
+    from kneepin.allocation import tick
+
+    for cls in tick.INSTANCE_CLASSES:
+        assert dataclasses.is_dataclass(cls) and not hasattr(cls, "__post_init__"), cls
+    result = Allocator(knee, "J1", "sagittal").step([0.5, 0.0, 0.0])
+    for obj in (result, result.problem, result.problem.qp, result.problem.geometry,
+                result.problem.wrench):
+        assert set(vars(obj)) >= {f.name for f in dataclasses.fields(obj)}, type(obj)
+        assert obj == dataclasses.replace(obj)  # the dataclass's own __init__ agrees
+
+
 def test_the_public_api_uses_the_compiled_tick(knee):
     assert kneepin.Allocator(knee, "J2").fast is not None
     assert kneepin.Allocator(knee, "J1", reserves=True).fast is None

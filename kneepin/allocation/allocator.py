@@ -46,8 +46,8 @@ def _as_vector(x) -> np.ndarray | None:
     compiled tick)."""
     if x is None:
         return _ZERO
-    if type(x) is not np.ndarray or x.dtype != np.float64 or not x.flags.c_contiguous \
-            or not x.flags.writeable:
+    flags = x.flags if type(x) is np.ndarray else None
+    if flags is None or x.dtype != np.float64 or not (flags.c_contiguous and flags.writeable):
         try:
             x = np.array(x, dtype=float)
         except (TypeError, ValueError):

@@ -53,6 +53,19 @@ def supported(muscles: MuscleSet, criterion: Criterion, planes: str, reserves: b
             and muscles.capacity().active_fl.__name__ == "thelen_active_force_length")
 
 
+INSTANCE_CLASSES = (KneeWrench, MuscleGeometry, QPProblem, AllocationProblem, AllocationResult)
+
+
+def _instance(cls, **fields):
+    """An instance of one of INSTANCE_CLASSES (frozen dataclasses without __post_init__)
+    from all its fields: what its __init__ builds, without the frozen class's per-field
+    ``object.__setattr__`` (about 1 us a class, which a 30 us tick notices; the tests check
+    that the fields given are the class's)."""
+    instance = object.__new__(cls)
+    instance.__dict__.update(fields)
+    return instance
+
+
 def _frozen(array: np.ndarray) -> np.ndarray:
     array.flags.writeable = False
     return array
@@ -181,27 +194,35 @@ class FastTick:
             RESIDUAL_RTOL, geometry_out, vectors_out, A, small_out, paths_out, masks_out)
         if status == -2:
             return None, None
-        wrench = KneeWrench(small_out[7], small_out[8], small_out[9])
-        axes = small_out[4:7]
+        wrench = _instance(KneeWrench, force_in_tibia_n=small_out[7],
+                           moment_in_tibia_nm=small_out[8], tau_nm=small_out[9])
         scale, offset, c, cubic, x, forces = vectors_out
         arms = geometry_out[3]
-        geometry = MuscleGeometry(q, geometry_out[0], geometry_out[1], geometry_out[2], axes,
-                                  arms, self._paths(q, paths_out))
-        qp = QPProblem(self.H, c, A, small_out[0, :m], self.lb, self.ub,
-                       cubic if self.code == tick_kernel.J3 else None, small_out[1, :m])
-        problem = AllocationProblem(self.criterion, self.planes, self.rows, arms,
-                                    small_out[9].copy(), scale, offset, self.max_force_n,
-                                    self.pcsa_m2, geometry, wrench, False, qp)
+        geometry = _instance(MuscleGeometry, q=q, tibial_points=geometry_out[0],
+                             directions=geometry_out[1], moments_in_tibia=geometry_out[2],
+                             axes_in_tibia=small_out[4:7], moment_arms=arms,
+                             _paths=self._paths(q, paths_out))
+        qp = _instance(QPProblem, H=self.H, c=c, A=A, b=small_out[0, :m], lb=self.lb,
+                       ub=self.ub, cubic=cubic if self.code == tick_kernel.J3 else None,
+                       row_scale=small_out[1, :m])
+        problem = _instance(AllocationProblem, criterion=self.criterion, planes=self.planes,
+                            rows=self.rows, moment_arms_m=arms, tau_nm=small_out[9].copy(),
+                            scale_n=scale, offset_n=offset, max_force_n=self.max_force_n,
+                            pcsa_m2=self.pcsa_m2, geometry=geometry, wrench=wrench,
+                            reserves=False, qp=qp, joint=None)
         if status in (kernels.UNCERTIFIED, kernels.NOT_OPTIMAL) and not self.lp \
                 and kkt_violation(qp, x) < KKT_TOL:
             status = kernels.OPTIMAL  # certified as active_set_solve certifies it
         if status != kernels.OPTIMAL or not within:
             return None, problem
         solver._active[self.key] = (masks_out[0], masks_out[1], x)
-        return AllocationResult(self.criterion.name, self.planes, forces,
-                                x.copy() if self.hill else None, float(objective), "solved", 0,
-                                small_out[2], small_out[3], np.zeros(3), np.zeros(3),
-                                problem), problem
+        result = _instance(AllocationResult, criterion=self.criterion.name, planes=self.planes,
+                           forces_n=forces, activations=x.copy() if self.hill else None,
+                           objective=float(objective), status="solved", iterations=0,
+                           residual_nm=small_out[2], reaction_n=small_out[3],
+                           reserve_nm=np.zeros(3), shortfall_nm=np.zeros(3), problem=problem,
+                           status_reason="", contact_forces_n=None)
+        return result, problem
 
     def _paths(self, q: np.ndarray, paths_out: np.ndarray):
         """The geometry's lazy path arrays: the kernel's (J4, J5) or the numpy geometry's."""

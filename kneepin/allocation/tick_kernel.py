@@ -69,12 +69,12 @@ def _points(flexion, rotation, centre, positions, proximal, moving, moving_break
             moving_coefficients):
     """Every path point in the tibia frame [m], (n_points, 3) (PathTable.crossing_one)."""
     points = positions.copy()
+    c0, c1, c2 = centre[0], centre[1], centre[2]
     for j in range(len(positions)):
         if proximal[j]:
-            d = positions[j] - centre
+            d0, d1, d2 = positions[j, 0] - c0, positions[j, 1] - c1, positions[j, 2] - c2
             for a in range(3):
-                points[j, a] = d[0] * rotation[0, a] + d[1] * rotation[1, a] \
-                    + d[2] * rotation[2, a]
+                points[j, a] = d0 * rotation[0, a] + d1 * rotation[1, a] + d2 * rotation[2, a]
     if len(moving):
         values = _spline(moving_breaks, moving_coefficients, flexion, 0)
         for m in range(len(moving)):
@@ -114,16 +114,22 @@ def _paths(flexion, points, axes, seg_start, seg_end, path_first, start_distal, 
     for s in range(n_seg):
         while path + 1 < n_paths and s >= path_first[path + 1]:
             path += 1
-        x_start, x_end = points[seg_start[s]], points[seg_end[s]]
-        vec = x_end - x_start
-        length = math.sqrt(vec[0] * vec[0] + vec[1] * vec[1] + vec[2] * vec[2])
-        u = vec / length
-        lever = x_end * (1.0 if end_distal[s] else 0.0) \
-            - x_start * (1.0 if start_distal[s] else 0.0)
-        moment[path] += _cross(lever, u)
+        i, j = seg_start[s], seg_end[s]
+        v0, v1, v2 = points[j, 0] - points[i, 0], points[j, 1] - points[i, 1], \
+            points[j, 2] - points[i, 2]
+        length = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+        u0, u1, u2 = v0 / length, v1 / length, v2 / length
+        e, f = (1.0 if end_distal[s] else 0.0), (1.0 if start_distal[s] else 0.0)
+        l0 = points[j, 0] * e - points[i, 0] * f
+        l1 = points[j, 1] * e - points[i, 1] * f
+        l2 = points[j, 2] * e - points[i, 2] * f
+        moment[path, 0] += l1 * u2 - l2 * u1
+        moment[path, 1] += l2 * u0 - l0 * u2
+        moment[path, 2] += l0 * u1 - l1 * u0
         lengths[path] += length
-        d = derivative[seg_end[s]] - derivative[seg_start[s]]
-        along[path] += u[0] * d[0] + u[1] * d[1] + u[2] * d[2]
+        along[path] += u0 * (derivative[j, 0] - derivative[i, 0]) \
+            + u1 * (derivative[j, 1] - derivative[i, 1]) \
+            + u2 * (derivative[j, 2] - derivative[i, 2])
     arms = np.empty((3, n_paths))
     for k in range(3):
         for p in range(n_paths):
@@ -250,12 +256,14 @@ def tick(q, v, a, q_lo, q_hi, rotation, centre, jacobian, tau_unloaded, wrench_u
                          moving_coefficients)
     for i in range(n_lines):
         segment = crossing[i]
-        end = points_all[seg_end[segment]]
-        vec = points_all[seg_start[segment]] - end
-        norm = math.sqrt(vec[0] * vec[0] + vec[1] * vec[1] + vec[2] * vec[2])
-        for k in range(3):
-            points[k, line_columns[i]] = end[k]
-            directions[k, line_columns[i]] = vec[k] / norm
+        e, f, column = seg_end[segment], seg_start[segment], line_columns[i]
+        v0, v1, v2 = points_all[f, 0] - points_all[e, 0], points_all[f, 1] - points_all[e, 1], \
+            points_all[f, 2] - points_all[e, 2]
+        norm = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+        points[0, column], points[1, column], points[2, column] = \
+            points_all[e, 0], points_all[e, 1], points_all[e, 2]
+        directions[0, column], directions[1, column], directions[2, column] = \
+            v0 / norm, v1 / norm, v2 / norm
     if len(tendon_columns):
         beta = _spline(tendon_breaks, tendon_coefficients, flexion, 0)[0]
         arm = _spline(arm_breaks, arm_coefficients, flexion, 0)[0] if has_arm else 0.0
