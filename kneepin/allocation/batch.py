@@ -230,11 +230,12 @@ def batch_table(time_s: np.ndarray, q: np.ndarray, body_weight_n: float,
 
     force_e, moment_e, tau = wrench
     arms = geometry.moment_arms[:, 0]
+    order = col.result_columns(muscle_names, list(extra_columns or {}))
     blocks = []
     for (criterion, planes), r in results.items():
         required = tau[:, 0] - np.einsum("nj,nj->n", arms, r.offset_n)
         antagonists = np.sign(arms) == -np.sign(required)[:, None]
-        blocks.append(pd.DataFrame(result_columns(
+        blocks.append(_frame(result_columns(
             time_s, q, body_weight_n, muscle_names, criterion, planes, extra_columns or {},
             forces_n=r.forces_n,
             reaction_components_n=r.reaction_n[:, [1, 0, 2]] * np.array([-1.0, 1.0, 1.0]),
@@ -243,6 +244,13 @@ def batch_table(time_s: np.ndarray, q: np.ndarray, body_weight_n: float,
             force_in_tibia_n=force_e, moment_in_tibia_nm=moment_e, tau_nm=tau,
             statuses=r.statuses, status_reasons=r.status_reasons, iterations=r.iterations,
             residual_nm=np.abs(r.residual_nm).max(axis=1), objective=r.objective,
-            reserve_nm=r.reserve_nm, shortfall_nm=r.shortfall_nm)))
-    table = pd.concat(blocks, ignore_index=True)
-    return table[col.result_columns(muscle_names, list(extra_columns or {}))]
+            reserve_nm=r.reserve_nm, shortfall_nm=r.shortfall_nm), order))
+    return blocks[0] if len(blocks) == 1 else pd.concat(blocks, ignore_index=True)
+
+
+def _frame(columns: dict, order: list[str]):
+    """A DataFrame of the columns in ``order``, built in that order (a reindex afterwards
+    costs as much as the build)."""
+    import pandas as pd
+
+    return pd.DataFrame({name: columns[name] for name in order})

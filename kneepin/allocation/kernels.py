@@ -186,6 +186,31 @@ def lp_from_basis(A, b, c, lb, ub, basic, at_ub, max_pivots, kkt_tol):
 
 
 @njit(cache=True)
+def crash_basis(A):
+    """A square basis of A's columns (m, k), m <= k: Gaussian elimination that takes, row
+    after row, the column with the largest remaining entry (the start of an LP with no
+    previous basis: :func:`lp_from_basis` makes any basis dual feasible)."""
+    m, k = A.shape
+    M = A.copy()
+    basic = np.empty(m, np.int64)
+    used = np.zeros(k, np.bool_)
+    for r in range(m):
+        best, column = 0.0, -1
+        for j in range(k):
+            if not used[j] and abs(M[r, j]) > best:
+                best, column = abs(M[r, j]), j
+        if column < 0:
+            return basic[:r]  # rank deficient
+        used[column] = True
+        basic[r] = column
+        for s in range(r + 1, m):
+            f = M[s, column] / M[r, column]
+            for j in range(k):
+                M[s, j] -= f * M[r, j]
+    return basic
+
+
+@njit(cache=True)
 def lp_sweep(A, b, c, lb, ub, basic, at_ub, first, max_pivots, kkt_tol, x_out):
     """:func:`lp_from_basis` on samples ``first, first + 1, ...`` of N LPs (A (N, m, k),
     b (N, m), c (N, k); shared bounds), each from the previous one's optimal basis, writing

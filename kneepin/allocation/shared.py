@@ -80,6 +80,12 @@ def solve_all(p: Problems, solver: ProxSuiteSolver,
     diagonal = p.H.ndim == 2 and not np.any(p.H - np.diag(np.diag(p.H)))
     sweep = _lp_sweep if lp else (_newton_sweep if diagonal else None)
     seen: list[tuple[np.ndarray, ...]] = []  # the active sets found so far, latest first
+    if lp and n_samples:  # the first sample from a crash basis (then the solver if need be)
+        basic = kernels.crash_basis(np.ascontiguousarray(p.A[0]))
+        if len(basic) == m_eq:
+            at_lb = np.ones(k, bool)
+            at_lb[basic] = False
+            seen.append((at_lb, np.zeros(k, bool), np.zeros(k)))
     i = 0
     while i < n_samples:
         if seen and sweep is not None:  # the latest active set, on as many samples as it solves

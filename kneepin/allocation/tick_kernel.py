@@ -6,14 +6,13 @@ the criteria J1-J5, what :func:`kneepin.model.geometry.muscle_geometry`,
 :class:`kneepin.allocation.solver.ProxSuiteSolver` do in numpy, with the same formulas in
 the same order (the tests compare the two paths sample by sample):
 
+* the external load added to Pinocchio's RNEA of the unloaded tibia (:func:`tick`);
 * the path lines' knee-crossing segments from the per-model constants of
   :class:`kneepin.model.path_table.PathTable` (proximal points brought into the tibia frame,
-  moving points from their flexion splines), the tendon lines'
-  :func:`kneepin.model.geometry.tendon_direction`, ``r x tau`` and the generalized moment
-  arms;
-* for J4/J5, every path's length and ``-dL/dq`` and the rigid-tendon Hill capacity of
-  :class:`kneepin.model.capacity.MuscleCapacity` (Thelen 2003 force-length curves, De Groote's
-  force-velocity);
+  moving points from their flexion splines), the tendon lines' directions, ``r x tau`` and
+  the generalized moment arms;
+* for J4/J5, every path's length and ``-dL/dq`` and the rigid-tendon Hill capacity (the
+  compiled geometry and capacity: :mod:`kneepin.model.kernels`);
 * the problem in solver form (:func:`kneepin.allocation.problem._solver_form`: rows scaled
   to a unit largest coefficient);
 * the solve from the previous tick's basis (:func:`kernels.lp_from_basis`) or active set
@@ -30,137 +29,11 @@ import numpy as np
 from numba import njit
 
 from kneepin.allocation import kernels
+from kneepin.model import kernels as gk
 
 # criterion codes (kneepin.allocation.criteria's built-in criteria)
 J1, J2, J3, J4, J5 = 1, 2, 3, 4, 5
 NO_START = -1  # no previous basis or active set: solve nothing (the caller's solver does)
-
-# kneepin.model.hill's constants (Thelen 2003 force-length, De Groote 2016 force-velocity)
-_THELEN_GAMMA = 0.45
-_KPE = 4.0
-_E0 = 0.6
-_D1 = -0.3211346127989808
-_D2 = -8.149
-_D3 = -0.374
-_D4 = 0.8825327733249912
-
-
-@njit(cache=True)
-def _spline(breaks, coefficients, t, derivative):
-    """:meth:`kneepin.model.path_table.PiecewiseCubic.at`: coefficients (4, k, m) -> (m,)."""
-    k = len(breaks) - 2
-    i = np.searchsorted(breaks, t, side="right") - 1
-    i = min(max(i, 0), k)
-    dx = t - breaks[i]
-    c = coefficients[:, i]
-    if derivative == 0:
-        return ((c[0] * dx + c[1]) * dx + c[2]) * dx + c[3]
-    return (3.0 * c[0] * dx + 2.0 * c[1]) * dx + c[2]
-
-
-@njit(cache=True)
-def _cross(a, b):
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
-                     a[0] * b[1] - a[1] * b[0]])
-
-
-@njit(cache=True)
-def _points(flexion, rotation, centre, positions, proximal, moving, moving_breaks,
-            moving_coefficients):
-    """Every path point in the tibia frame [m], (n_points, 3) (PathTable.crossing_one)."""
-    points = positions.copy()
-    c0, c1, c2 = centre[0], centre[1], centre[2]
-    for j in range(len(positions)):
-        if proximal[j]:
-            d0, d1, d2 = positions[j, 0] - c0, positions[j, 1] - c1, positions[j, 2] - c2
-            for a in range(3):
-                points[j, a] = d0 * rotation[0, a] + d1 * rotation[1, a] + d2 * rotation[2, a]
-    if len(moving):
-        values = _spline(moving_breaks, moving_coefficients, flexion, 0)
-        for m in range(len(moving)):
-            for a in range(3):
-                points[moving[m], a] = values[3 * m + a]
-    return points
-
-
-@njit(cache=True)
-def _tendon_direction(point, beta, has_arm, arm):
-    """:func:`kneepin.model.geometry._tendon_direction_one`."""
-    tb = math.tan(beta)
-    tg = 0.0
-    if has_arm:
-        rx = point[0]
-        c, k = point[2] * tb, 1.0 + tb * tb
-        tg = (arm * math.sqrt((rx * rx - arm * arm) * k + c * c) - c * rx) / (rx * rx - arm * arm)
-    norm = math.sqrt(tb * tb + 1.0 + tg * tg)
-    return np.array([tb / norm, 1.0 / norm, -tg / norm])
-
-
-@njit(cache=True)
-def _paths(flexion, points, axes, seg_start, seg_end, path_first, start_distal, end_distal,
-           moving, moving_breaks, moving_coefficients):
-    """Lengths [m] (p,) and -dL/dq [m] (3, p) of every path (PathTable.paths_one)."""
-    n_seg, n_paths = len(seg_start), len(path_first)
-    lengths = np.zeros(n_paths)
-    moment = np.zeros((n_paths, 3))
-    along = np.zeros(n_paths)
-    derivative = np.zeros_like(points)
-    if len(moving):
-        values = _spline(moving_breaks, moving_coefficients, flexion, 1)
-        for m in range(len(moving)):
-            for a in range(3):
-                derivative[moving[m], a] = values[3 * m + a]
-    path = 0
-    for s in range(n_seg):
-        while path + 1 < n_paths and s >= path_first[path + 1]:
-            path += 1
-        i, j = seg_start[s], seg_end[s]
-        v0, v1, v2 = points[j, 0] - points[i, 0], points[j, 1] - points[i, 1], \
-            points[j, 2] - points[i, 2]
-        length = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
-        u0, u1, u2 = v0 / length, v1 / length, v2 / length
-        e, f = (1.0 if end_distal[s] else 0.0), (1.0 if start_distal[s] else 0.0)
-        l0 = points[j, 0] * e - points[i, 0] * f
-        l1 = points[j, 1] * e - points[i, 1] * f
-        l2 = points[j, 2] * e - points[i, 2] * f
-        moment[path, 0] += l1 * u2 - l2 * u1
-        moment[path, 1] += l2 * u0 - l0 * u2
-        moment[path, 2] += l0 * u1 - l1 * u0
-        lengths[path] += length
-        along[path] += u0 * (derivative[j, 0] - derivative[i, 0]) \
-            + u1 * (derivative[j, 1] - derivative[i, 1]) \
-            + u2 * (derivative[j, 2] - derivative[i, 2])
-    arms = np.empty((3, n_paths))
-    for k in range(3):
-        for p in range(n_paths):
-            arms[k, p] = -(axes[k, 0] * moment[p, 0] + axes[k, 1] * moment[p, 1]
-                           + axes[k, 2] * moment[p, 2])
-    if len(moving):
-        arms[0] -= along
-    return lengths, arms
-
-
-@njit(cache=True)
-def _capacity(lengths, speeds, f0, l_opt, l_ts, thickness, v_max, to_lines):
-    """Active capacity per unit activation and passive force of each line [N]
-    (MuscleCapacity.lines_capacity with Thelen's force-length curves)."""
-    n_units = len(lengths)
-    active = np.zeros(n_units)
-    passive = np.zeros(n_units)
-    for u in range(n_units):
-        along = lengths[u] - l_ts[u]
-        if along <= 0.0:
-            continue  # slack
-        fiber = math.hypot(along, thickness[u])
-        x = fiber / l_opt[u]
-        velocity = along / fiber * speeds[u] / v_max[u]
-        f0_along = f0[u] * math.cos(math.atan2(thickness[u], along))
-        w = _D2 * velocity + _D3
-        f_v = max(_D1 * math.log(w + math.sqrt(w * w + 1.0)) + _D4, 0.0)
-        f_pe = max((math.exp(_KPE * (x - 1.0) / _E0) - 1.0) / (math.exp(_KPE) - 1.0), 0.0)
-        active[u] = f0_along * math.exp(-((x - 1.0) ** 2) / _THELEN_GAMMA) * f_v
-        passive[u] = f0_along * f_pe
-    return active @ to_lines, passive @ to_lines
 
 
 @njit(cache=True)
@@ -232,7 +105,7 @@ def tick(q, v, a, q_lo, q_hi, rotation, centre, jacobian, tau_unloaded, wrench_u
     # --- the wrench: the unloaded tibia's, less the external load
     load_total = np.empty(6)
     load_total[:3] = load_force
-    load_total[3:] = _cross(load_point, load_force) + load_moment
+    load_total[3:] = gk.cross(load_point, load_force) + load_moment
     force_e, moment_e, tau_nm = small_out[7], small_out[8], small_out[9]
     for k in range(3):
         force_e[k] = wrench_unloaded[k] - load_total[k]
@@ -252,8 +125,8 @@ def tick(q, v, a, q_lo, q_hi, rotation, centre, jacobian, tau_unloaded, wrench_u
     points, directions, moments, arms = (geometry_out[0], geometry_out[1], geometry_out[2],
                                          geometry_out[3])
     # --- geometry (points and directions as columns: (3, n))
-    points_all = _points(flexion, rotation, centre, positions, proximal, moving, moving_breaks,
-                         moving_coefficients)
+    points_all = gk.points(flexion, rotation, centre, positions, proximal, moving,
+                           moving_breaks, moving_coefficients)
     for i in range(n_lines):
         segment = crossing[i]
         e, f, column = seg_end[segment], seg_start[segment], line_columns[i]
@@ -265,10 +138,10 @@ def tick(q, v, a, q_lo, q_hi, rotation, centre, jacobian, tau_unloaded, wrench_u
         directions[0, column], directions[1, column], directions[2, column] = \
             v0 / norm, v1 / norm, v2 / norm
     if len(tendon_columns):
-        beta = _spline(tendon_breaks, tendon_coefficients, flexion, 0)[0]
-        arm = _spline(arm_breaks, arm_coefficients, flexion, 0)[0] if has_arm else 0.0
+        beta = gk.spline(tendon_breaks, tendon_coefficients, flexion, 0)[0]
+        arm = gk.spline(arm_breaks, arm_coefficients, flexion, 0)[0] if has_arm else 0.0
         for j in range(len(tendon_columns)):
-            direction = _tendon_direction(tendon_points[j], beta, has_arm, arm)
+            direction = gk.tendon_direction(tendon_points[j], beta, has_arm, arm)
             for k in range(3):
                 points[k, tendon_columns[j]] = tendon_points[j, k]
                 directions[k, tendon_columns[j]] = direction[k]
@@ -285,17 +158,17 @@ def tick(q, v, a, q_lo, q_hi, rotation, centre, jacobian, tau_unloaded, wrench_u
     scale, offset, c, cubic, x, forces = (vectors_out[0], vectors_out[1], vectors_out[2],
                                           vectors_out[3], vectors_out[4], vectors_out[5])
     if hill:
-        lengths, path_arms = _paths(flexion, points_all, axes, seg_start, seg_end, path_first,
-                                    start_distal, end_distal, moving, moving_breaks,
-                                    moving_coefficients)
+        lengths, path_arms = gk.paths(flexion, points_all, axes, seg_start, seg_end,
+                                      path_first, start_distal, end_distal, moving,
+                                      moving_breaks, moving_coefficients)
         paths_out[0] = lengths
         paths_out[1:] = path_arms
         speeds = np.empty(len(lengths))
         for u in range(len(lengths)):
             speeds[u] = -(v[0] * path_arms[0, u] + v[1] * path_arms[1, u]
                           + v[2] * path_arms[2, u])
-        active, passive = _capacity(lengths, speeds, f0, l_opt, l_ts, thickness, v_max,
-                                    to_lines)
+        active, passive = gk.capacity(lengths, speeds, f0, l_opt, l_ts, thickness, v_max,
+                                      to_lines)
         for i in range(n):
             ratio = max_force[i] / table_f0[i]
             scale[i] = max(active[i] * ratio, 1e-9 * max_force[i])

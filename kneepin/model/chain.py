@@ -3,8 +3,9 @@
 The reduced model (hip locked) is three revolute joints in series. Joint j's placement in
 the pelvis frame is ``M_j = M_{j-1} * jointPlacement_j * Rot(axis_j, q_j)``; with the
 constant placements and axes read once from the Pinocchio model, Rodrigues' formula gives
-every sample's tibia placement and joint axes with a handful of numpy operations (the same
-numbers as Pinocchio's, to round-off; checked in tests/test_geometry.py).
+every sample's tibia placement and joint axes in one compiled loop
+(:func:`kneepin.model.kernels.chain_batch`; the same numbers as Pinocchio's, to round-off:
+tests/test_geometry.py).
 """
 
 from __future__ import annotations
@@ -67,24 +68,8 @@ class RevoluteChain:
             rotation (N, 3, 3) and origin (N, 3) [m] of the tibia frame in the pelvis frame,
             and the flexion, varus, rotation axes as rows in the tibia frame, (N, 3, 3).
         """
-        n = len(q)
-        rotation = np.broadcast_to(np.eye(3), (n, 3, 3))
-        origin = np.zeros((n, 3))
-        world_axes = []
-        for k, (R0, p0, axis) in enumerate(zip(self.rotations, self.translations, self.axes)):
-            origin = origin + rotation @ p0
-            rotation = rotation @ R0
-            world_axes.append(rotation @ axis)  # the axis turns with its own joint: fixed
-            rotation = rotation @ _rodrigues(axis, q[:, k])
-        origin = origin + rotation @ self.frame_translation
-        rotation = rotation @ self.frame_rotation
-        axes = np.matmul(np.stack(world_axes, axis=1), rotation)  # rows: R' w_k
-        return rotation, origin, axes
+        from kneepin.model.kernels import chain_batch
 
-
-def _rodrigues(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    """Rotations by angle [rad] (N,) about a unit axis, (N, 3, 3)."""
-    x, y, z = axis
-    k = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-    s, c = np.sin(angle)[:, None, None], np.cos(angle)[:, None, None]
-    return np.eye(3) + s * k + (1.0 - c) * (k @ k)
+        return chain_batch(np.ascontiguousarray(q, float), np.array(self.rotations),
+                           np.array(self.translations), np.array(self.axes),
+                           self.frame_rotation, self.frame_translation)

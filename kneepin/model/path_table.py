@@ -216,13 +216,7 @@ class PathTable:
             ModelFileError: a path that does not cross the knee at a sample's flexion.
         """
         n = len(flexion_rad)
-        points = np.empty((n, len(self.positions), 3))
-        points[:] = self.positions
-        prox = self.positions[self.proximal]
-        # R' (p - c) for every proximal point of every sample
-        points[:, self.proximal] = np.matmul(prox[None] - centre[:, None], rotation)
-        if len(self.moving):
-            points[:, self.moving] = self._moving_points(flexion_rad)
+        points = self._points(flexion_rad, rotation, centre)
         states = self.states(flexion_rad)
         unique = np.unique(states)
         groups = [(np.arange(n) if len(unique) == 1 else np.flatnonzero(states == s),
@@ -237,6 +231,28 @@ class PathTable:
             r[samples] = end.transpose(0, 2, 1)
             tau[samples] = -(vec / np.linalg.norm(vec, axis=2)[..., None]).transpose(0, 2, 1)
         return r, tau, PathSamples(points, groups, flexion_rad)
+
+    def _points(self, flexion_rad: np.ndarray, rotation: np.ndarray,
+                centre: np.ndarray) -> np.ndarray:
+        """Every point of every sample in the tibia frame [m], (N, n_points, 3): a proximal
+        point is R' (p - c), a moving one its spline's value, a distal one its position
+        (compiled: :func:`kneepin.model.kernels.points_batch`)."""
+        stacked = self._stacked
+        if len(self.moving) and stacked is None:  # splines with different breaks: numpy
+            points = np.empty((len(flexion_rad), len(self.positions), 3))
+            points[:] = self.positions
+            prox = self.positions[self.proximal]
+            points[:, self.proximal] = np.matmul(prox[None] - centre[:, None], rotation)
+            points[:, self.moving] = self._moving_points(flexion_rad)
+            return points
+        from kneepin.model.kernels import points_batch
+
+        breaks = stacked.breaks if stacked is not None else np.zeros(1)
+        coefficients = stacked.coefficients if stacked is not None else np.zeros((4, 1, 1))
+        return points_batch(np.ascontiguousarray(flexion_rad, float),
+                            np.ascontiguousarray(rotation, float),
+                            np.ascontiguousarray(centre, float), self.positions,
+                            ~self.distal, self.moving, breaks, coefficients)
 
     def crossing_one(self, flexion_rad: float, rotation: np.ndarray, centre: np.ndarray,
                      ) -> tuple[np.ndarray, np.ndarray, PathSamples]:
@@ -271,17 +287,40 @@ class PathTable:
     def paths(self, s: PathSamples, axes_in_tibia: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Lengths [m], (N, n_paths), and -dL/dq [m], (N, 3, n_paths), of every path.
 
+        Compiled (:func:`kneepin.model.kernels.paths_batch`: the per-tick path's
+        loops, sample after sample), group by group of samples sharing a pattern.
+
         Args:
             s: from :meth:`evaluate`.
             axes_in_tibia: the joint axes as rows, tibia frame, (N, 3, 3).
         """
+        from kneepin.model.kernels import paths_batch
+
         n = len(s.flexion_rad)
         lengths = np.empty((n, len(self.names)))
         arms = np.empty((n, 3, len(self.names)))
-        derivative = None
-        if len(self.moving):
-            derivative = np.zeros_like(s.points)
-            derivative[:, self.moving] = self._moving_points(s.flexion_rad, 1)
+        stacked = self._stacked
+        if len(self.moving) and stacked is None:
+            return self._paths_numpy(s, axes_in_tibia)
+        breaks = stacked.breaks if stacked is not None else np.zeros(1)
+        coefficients = stacked.coefficients if stacked is not None else np.zeros((4, 1, 1))
+        axes = np.ascontiguousarray(axes_in_tibia)
+        for samples, pat in s.groups:
+            group_lengths, group_arms = paths_batch(
+                np.ascontiguousarray(s.flexion_rad[samples]),
+                np.ascontiguousarray(s.points[samples]), axes[samples], pat.start, pat.end,
+                pat.first, pat.start_distal, pat.end_distal, self.moving, breaks, coefficients)
+            lengths[samples], arms[samples] = group_lengths, group_arms
+        return lengths, arms
+
+    def _paths_numpy(self, s: PathSamples,
+                     axes_in_tibia: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`paths` in numpy, for moving points whose splines have different breaks."""
+        n = len(s.flexion_rad)
+        lengths = np.empty((n, len(self.names)))
+        arms = np.empty((n, 3, len(self.names)))
+        derivative = np.zeros_like(s.points)
+        derivative[:, self.moving] = self._moving_points(s.flexion_rad, 1)
         for samples, pat in s.groups:
             x = s.points[samples]
             x_start, x_end = x[:, pat.start], x[:, pat.end]
@@ -292,13 +331,11 @@ class PathTable:
             lever = x_end * pat.end_distal[:, None] - x_start * pat.start_distal[:, None]
             moment = np.add.reduceat(cross(lever, u), pat.first, axis=1)  # (g, p, 3)
             d_length = np.matmul(axes_in_tibia[samples], moment.transpose(0, 2, 1))
-            if derivative is not None:
-                d = derivative[samples]
-                along = np.einsum("gsi,gsi->gs", u, d[:, pat.end] - d[:, pat.start])
-                d_length[:, 0] += np.add.reduceat(along, pat.first, axis=1)
+            d = derivative[samples]
+            along = np.einsum("gsi,gsi->gs", u, d[:, pat.end] - d[:, pat.start])
+            d_length[:, 0] += np.add.reduceat(along, pat.first, axis=1)
             arms[samples] = -d_length
         return lengths, arms
-
 
     def paths_one(self, s: PathSamples, axes_in_tibia: np.ndarray,
                   ) -> tuple[np.ndarray, np.ndarray]:
