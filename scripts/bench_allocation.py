@@ -391,7 +391,28 @@ def target_lines(kneepin: dict, scipy_records: dict, criteria: list[str],
 
 
 # ------------------------------------------------------------------------------- end to end
-STAGES = ("geometry", "wrench", "build", "solve+result")
+STAGES = ("pinocchio", "kernel", "python")  # the compiled tick's (kneepin.allocation.tick)
+
+
+class _Timed:
+    """A module stand-in whose named functions add their wall time to ``spent[key]``."""
+
+    def __init__(self, module, names: tuple[str, ...], spent: dict, key: str) -> None:
+        self._module, self._names, self._spent, self._key = module, names, spent, key
+
+    def __getattr__(self, name: str):
+        value = getattr(self._module, name)
+        if name not in self._names:
+            return value
+
+        def timed(*args, **kwargs):
+            start = time.perf_counter()
+            try:
+                return value(*args, **kwargs)
+            finally:
+                self._spent[self._key] += time.perf_counter() - start
+
+        return timed
 
 
 def tick_runs(knee: KneeModel, samples: list[Sample], criterion: str, runs: int,
@@ -414,23 +435,38 @@ def tick_runs(knee: KneeModel, samples: list[Sample], criterion: str, runs: int,
 
 def stage_split(knee: KneeModel, samples: list[Sample], criterion: str,
                 muscles: MuscleSet | None = None) -> dict[str, float]:
-    """Median time [us] of each stage of a tick, timed one by one as Allocator.step runs them."""
+    """Median time [us] of each stage of a tick as ``Allocator.step`` runs it on the compiled
+    path: Pinocchio's kinematics and RNEA, the compiled call, and the Python around them
+    (input checks, result objects; the ticks handed to the general path included); and the
+    share of ticks the general path solved [%] ("general")."""
+    from kneepin.allocation import allocator as allocator_module
+    from kneepin.allocation import tick
+
     allocator = Allocator(knee, criterion, "3d", muscles=muscles)
-    muscles = allocator.muscles
+    spent = {"pinocchio": 0.0, "kernel": 0.0, "general": 0.0}
+    originals = (tick.pin, tick.tick_kernel, allocator_module.solve_problem)
+    tick.pin = _Timed(tick.pin, ("computeFrameJacobian", "forwardKinematics", "rnea"), spent,
+                      "pinocchio")
+    tick.tick_kernel = _Timed(tick.tick_kernel, ("tick",), spent, "kernel")
+    allocator_module.solve_problem = _Timed(allocator_module, ("solve_problem",), spent,
+                                            "general").solve_problem
     times = {stage: [] for stage in STAGES}
-    for s in samples:
-        t0 = time.perf_counter()
-        geometry = muscles.geometry(s.q)
-        t1 = time.perf_counter()
-        wrench = knee_wrench(knee, geometry.q, s.v, s.a, s.loads)
-        t2 = time.perf_counter()
-        problem = allocator.build(geometry, wrench, s.v)
-        t3 = time.perf_counter()
-        solve_problem(problem, allocator.solver)
-        t4 = time.perf_counter()
-        for stage, dt in zip(STAGES, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
-            times[stage].append(dt)
-    return {stage: float(np.median(t) * 1e6) for stage, t in times.items()}
+    handed = 0
+    try:
+        for s in samples:
+            for key in spent:
+                spent[key] = 0.0
+            start = time.perf_counter()
+            allocator.step(s.q, s.v, s.a, s.loads)
+            total = time.perf_counter() - start
+            handed += spent["general"] > 0.0
+            times["pinocchio"].append(spent["pinocchio"])
+            times["kernel"].append(spent["kernel"])
+            times["python"].append(total - spent["pinocchio"] - spent["kernel"])
+    finally:
+        tick.pin, tick.tick_kernel, allocator_module.solve_problem = originals
+    split = {stage: float(np.median(t) * 1e6) for stage, t in times.items()}
+    return split | {"general": 100.0 * handed / len(samples)}
 
 
 def batched_runs(knee: KneeModel, samples: list[Sample], criterion: str,
@@ -502,15 +538,19 @@ def end_to_end_tables(figures: dict, criteria: list[str], runs: int, n: int) -> 
     lines = [f"per tick: Allocator.step end to end (geometry + wrench + build + solve + "
              f"result), {n} samples, medians of {runs} runs [us]; ratio = scipy solve alone / "
              "kneepin tick; cpu_p99/med: the same spread in this thread's CPU time (without "
-             "the time the OS gave to other processes)",
+             "the time the OS gave to other processes); pinocchio, kernel, python: the "
+             "compiled tick's stages (medians, one run); general: ticks the general path "
+             "solved [%]",
              f"{'crit':<5}{'tick_med':>9}{'tick_p99':>9}{'p99/med':>8}{'cpu_p99/med':>12}"
-             f"{'scipy':>9}{'ratio':>8}{'vs_J1':>7}" + "".join(f"{s:>13}" for s in STAGES)]
+             f"{'scipy':>9}{'ratio':>8}{'vs_J1':>7}" + "".join(f"{s:>11}" for s in STAGES)
+             + f"{'general':>9}"]
     cpu = figures["per_tick_cpu_p99_over_median"]
     for c in criteria:
         vs_j1 = tick[c] / tick["J1"] if "J1" in tick else float("nan")
         lines.append(f"{c:<5}{tick[c]:9.1f}{p99[c]:9.1f}{p99[c] / tick[c]:8.2f}{cpu[c]:12.2f}"
                      f"{sp[c]:9.1f}{sp[c] / tick[c]:8.1f}{vs_j1:7.2f}"
-                     + "".join(f"{split[c][s]:13.1f}" for s in STAGES))
+                     + "".join(f"{split[c][s]:11.1f}" for s in STAGES)
+                     + f"{split[c]['general']:9.1f}")
     lines += ["",
               f"batched: kneepin.solve on the {n}-sample trial (arrays in, DataFrame out, qd and "
               f"qdd given), per sample, medians of {runs} runs [us]; ratio = scipy solve alone "

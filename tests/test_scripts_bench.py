@@ -117,5 +117,9 @@ def test_bench_writes_the_end_to_end_figures(bench, capsys, tmp_path):
         assert all(value > 0 for value in figures[key].values())
     # the table prints what the file holds
     assert float(ticks[0][1]) == pytest.approx(figures["per_tick_us"]["J1"], abs=0.05)
-    assert set(figures["split_us"]["J1"]) == {"geometry", "wrench", "build", "solve+result"}
+    assert set(figures["split_us"]["J1"]) == {"pinocchio", "kernel", "python", "general"}
+    # the stages of the compiled tick add up to about the tick (medians of parts)
+    split = figures["split_us"]["J1"]
+    assert 0 < split["kernel"] < figures["per_tick_us"]["J1"]
+    assert 0 <= split["general"] <= 100
     assert figures["samples"] == 12 and figures["runs"] == 2

@@ -317,8 +317,9 @@ def newton_on_active_set(A, b, c, h, cubic, lb, ub, at_lb, at_ub, start, floor, 
     (cubic all zero), up to 30 for the cubic, each the Schur-complement solve of
     ``min 1/2 d'D d + g'd s.t. A_F d = r``, D floored at ``max(floor, 1e-6 max D)``. Up to
     ``max_changes`` times the active set is changed (a primal-dual active-set step): the
-    free variables that left the box are fixed on the bound they crossed, or else the fixed
-    variable whose multiplier has the wrong sign the most is freed. Whatever the changes,
+    free variable furthest outside the box is fixed on the bound it crossed (and the Newton
+    run starts again from ``start``), or else the fixed variable whose multiplier has the
+    wrong sign the most is freed. Whatever the changes,
     only a certified point is OPTIMAL (the problems are convex: KKT is optimal).
 
     With ``need_convergence``, a cubic's Newton run stopped by the iteration cap is
@@ -345,17 +346,17 @@ def newton_on_active_set(A, b, c, h, cubic, lb, ub, at_lb, at_ub, start, floor, 
         status, converged = _newton(A, b, c, h, cubic, free, x, floor)
         if status == SINGULAR or not np.isfinite(x).all():
             return (SINGULAR if status == SINGULAR else OUTSIDE), x, at_lb, at_ub
-        outside = False  # (a diverged run has left the box: its variables get fixed)
+        # the free variable furthest outside the box is fixed on the bound it crossed (one
+        # at a time: a diverged Newton run has many outside, most of them wrongly)
+        worst, fix = BOX_TOL, -1
         for j in range(k):
-            if x[j] < lb[j] - BOX_TOL or x[j] > ub[j] + BOX_TOL:
-                outside = True
-                if change < max_changes:
-                    at_lb[j], at_ub[j] = x[j] < lb[j], x[j] > ub[j]
-        if outside:
+            if lb[j] - x[j] > worst or x[j] - ub[j] > worst:
+                worst, fix = max(lb[j] - x[j], x[j] - ub[j]), j
+        if fix >= 0:
             if change == max_changes:
                 return OUTSIDE, x, at_lb, at_ub
-            for j in range(k):
-                x[j] = min(max(x[j], lb[j]), ub[j])
+            at_lb[fix], at_ub[fix] = x[fix] < lb[fix], x[fix] > ub[fix]
+            x[:] = start
             continue
         for j in range(k):
             x[j] = min(max(x[j], lb[j]), ub[j])
