@@ -41,7 +41,7 @@ def test_unsolved_samples_are_left_out_not_counted_as_off():
     assert len(result.time_s) == len(time_s) - int(np.ceil((burst > 0).sum() / 2))
 
 
-def test_the_study_passes_unsolved_samples_as_nan(knee, tmp_path):
+def test_the_study_passes_unsolved_samples_as_nan(knee):
     """The study used to fill NaN forces with 0 before the comparison: a trial with half its
     samples unsolved scored 0.5 instead of 1.0."""
     from kneepin.study.runs import _emg
@@ -54,7 +54,7 @@ def test_the_study_passes_unsolved_samples_as_nan(knee, tmp_path):
     for name in knee.muscles.names:
         table[name] = forces if name == "QUAD" else 0.0
     emg = pd.DataFrame({"QUAD": burst})
-    criterion, comparison = _emg((time_s, emg), table, knee.muscles, tmp_path)
+    criterion, comparison = _emg((time_s, emg), table, knee.muscles)
     assert criterion == "J1"
     assert comparison.scores["QUAD"] == 1.0
 

@@ -50,7 +50,7 @@ def study_dir(tmp_path_factory, short_trial):
 
 def test_study_writes_tables_figures_and_report(study_dir):
     for name in ("isometric.csv", "isometric.sto", "isokinetic.csv", "isokinetic.sto",
-                 "isokinetic_trial.csv", "report.md", "isometric.png", "isometric.svg",
+                 "isokinetic_trial.csv", "report.md", "isometric.png",
                  "isokinetic_muscle_forces.png", "isokinetic_joint_reaction.png",
                  "antagonists_3d_vs_sagittal.png", "isokinetic_trial_moments.png",
                  "emg_agreement.png"):
@@ -240,27 +240,53 @@ def test_report_lists_each_status_on_its_own():
         "* isometric: none; every sample solved by the muscles alone."]
 
 
-def test_figure_titles_name_the_trial_not_60_deg_s(tmp_path, short_trial, monkeypatch):
-    """Every isokinetic figure was titled "60 deg/s", also for user trials."""
-    from kneepin.study import figures
+def png_title(path: Path) -> str:
+    """The Title metadata of a PNG the study wrote (its figure's title)."""
+    from PIL import Image
 
-    titles = []
-    for name in ("isokinetic_muscle_forces", "isokinetic_reaction", "trial_moments"):
-        original = getattr(figures, name)
+    with Image.open(path) as image:
+        return image.text.get("Title", "")
 
-        def spy(*args, _original=original, **kwargs):
-            titles.append(args[4] if len(args) > 4 else args[3] if len(args) > 3 else
-                          kwargs.get("title"))
-            return _original(*args, **kwargs)
 
-        monkeypatch.setattr(figures, name, spy)
+ISOKINETIC_FIGURES = ("isokinetic_muscle_forces", "isokinetic_joint_reaction",
+                      "isokinetic_trial_moments")
+
+
+def test_figure_titles_name_the_trial_not_60_deg_s(tmp_path, short_trial):
+    """Every isokinetic figure was titled "60 deg/s", also for user trials (the titles are
+    read back from the PNGs, rendered in the background process)."""
     assert main(["study", "--out", str(tmp_path / "user"), "--trial", str(short_trial[0]),
                  "--criteria", "J1", "--planes", "3d", "--quiet"]) == 0
-    assert titles and all(t == f"Trial {short_trial[0].name}" for t in titles), titles
-    titles.clear()
+    titles = [png_title(tmp_path / "user" / f"{name}.png") for name in ISOKINETIC_FIGURES]
+    assert all(t.startswith(f"Trial {short_trial[0].name}") for t in titles), titles
     assert main(["study", "--out", str(tmp_path / "generated"), "--criteria", "J1",
                  "--planes", "3d", "--quiet"]) == 0
-    assert titles and all(t == "Isokinetic 60 deg/s" for t in titles), titles
+    titles = [png_title(tmp_path / "generated" / f"{name}.png") for name in ISOKINETIC_FIGURES]
+    assert all(t.startswith("Isokinetic 60 deg/s") for t in titles), titles
+
+
+def test_figures_are_png_only_unless_svg_is_asked(tmp_path, short_trial):
+    """SVG on request (--svg): the default writes no .svg; --svg writes one per PNG, and the
+    same PNGs and tables as a run in one process (background=False)."""
+    from kneepin.study.runs import FIGURES, StudyOptions, run_study
+
+    args = ["--trial", str(short_trial[0]), "--criteria", "J1", "--planes", "3d", "--quiet"]
+    assert main(["study", "--out", str(tmp_path / "png"), *args]) == 0
+    assert not list((tmp_path / "png").glob("*.svg"))
+    assert main(["study", "--out", str(tmp_path / "svg"), "--svg", *args]) == 0
+    for name in FIGURES:
+        svg = (tmp_path / "svg" / f"{name}.svg").read_text()
+        assert svg.lstrip().startswith("<?xml") and "</svg>" in svg
+    assert "Each figure is also an SVG" in (tmp_path / "svg" / "report.md").read_text()
+    serial = tmp_path / "serial"
+    run_study(serial, StudyOptions(criteria=("J1",), planes=("3d",), trial_path=short_trial[0],
+                                   progress=False, background=False))
+    for name in FIGURES:
+        assert png_title(serial / f"{name}.png") == png_title(tmp_path / "png" / f"{name}.png")
+    # the solver's iteration counts (and last bits) vary from run to run, as they did before
+    background = pd.read_csv(tmp_path / "png" / "isokinetic.csv").drop(columns="iterations")
+    pd.testing.assert_frame_equal(pd.read_csv(serial / "isokinetic.csv").drop(
+        columns="iterations"), background, check_exact=False, rtol=1e-9, atol=1e-9)
 
 
 def test_the_licence_pyproject_declares_is_shipped():

@@ -254,6 +254,20 @@ def test_static_html_is_self_contained(scene, tmp_path):
     assert "<title>kneepin: sum of squares</title>" in text
 
 
+def test_packed_commands_are_the_bytes_meshcat_packs(scene):
+    """The HTML export packs with the C msgpack: the same bytes as meshcat's umsgpack, for
+    every command of an animated scene (meshes' typed arrays and animations included)."""
+    from kneepin.viz import meshcat_recorder
+
+    assert meshcat_recorder.msgpack is not None  # installed with dask's distributed
+    time_s, q, forces, reaction, moment = _trial()
+    scene.animate_trial(time_s, q, forces, reaction, moment, label="sum of squares")
+    commands = scene._recorder.commands()
+    assert {c["type"] for c in commands} >= {"set_object", "set_transform", "set_animation"}
+    for command in commands:
+        assert meshcat_recorder._pack(command) == meshcat_recorder._pack_pure(command)
+
+
 # ------------------------------------------------------------------ in a real browser
 def _pixels(png: Path) -> np.ndarray:
     return np.asarray(Image.open(png).convert("RGB")).astype(int)

@@ -67,7 +67,8 @@ def study_options(args: argparse.Namespace):
                         posture=args.posture,
                         trial_path=getattr(args, "trial", None),
                         emg_path=getattr(args, "emg", None), progress=not args.quiet,
-                        urdf_path=getattr(args, "model", None))
+                        urdf_path=getattr(args, "model", None),
+                        svg=getattr(args, "svg", False))
 
 
 def status_counts(statuses) -> str:

@@ -16,7 +16,8 @@ def cmd_study(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     options = study_options(args)
     folder = output_folder(args.out, planned_files(args.out, options.emg_path is not None,
-                                                   "contact" in options.planes),
+                                                   "contact" in options.planes,
+                                                   options.figure_formats),
                            args.force)
 
     def work() -> int:
@@ -82,9 +83,12 @@ def add_study_commands(sub) -> None:
     kin.set_defaults(func=cmd_exercise)
     study = sub.add_parser("study", help="run the whole study: tables, figures, report",
                            description="Run both exercises with every criterion, 3-D and "
-                           "sagittal, and write tables, figures and report.md into DIR.")
+                           "sagittal, and write tables, figures (PNG; --svg: SVG too), the "
+                           "3-D scene and report.md into DIR.")
     exercise_options(study, trial=True)
     study.add_argument("--emg", type=Path, metavar="FILE",
                        help="EMG envelopes (CSV: time_s and one column per muscle) to "
                        "compare on/off timing with the isokinetic predictions")
+    study.add_argument("--svg", action="store_true",
+                       help="write each figure as SVG too (default: PNG only)")
     study.set_defaults(func=cmd_study)

@@ -1,13 +1,19 @@
-"""Figures of the study (matplotlib, PNG and SVG), forces normalized by body weight.
+"""Figures of the study (matplotlib, PNG and, on request, SVG), forces normalized by body
+weight.
 
-Each function takes the study's result tables (pandas DataFrames with the columns of
-:mod:`kneepin.io.columns`, plus ``phase`` or ``moment``) and writes ``<name>.png`` and
-``<name>.svg`` into a folder, returning the PNG path. The muscles are the table's muscle
-columns, so any muscle set is drawn.
+Each study figure function takes the study's result tables (pandas DataFrames with the
+columns of :mod:`kneepin.io.columns`, plus ``phase`` or ``moment``) and renders the figure
+``<name>`` in memory as a :class:`RenderedFigure` (PNG, plus SVG if ``formats`` asks for it),
+which :func:`write_figure` writes into a folder atomically. Rendering writes no file, so the
+study can render in a background process while the main one writes
+(:mod:`kneepin.study.background`). The muscles are the table's muscle columns, so any muscle
+set is drawn. The PNG's ``Title`` metadata is the figure's title.
 """
 
 from __future__ import annotations
 
+import io
+from dataclasses import dataclass
 from pathlib import Path
 
 import matplotlib
@@ -24,28 +30,64 @@ from kneepin.io.output import atomic_path  # noqa: E402
 
 PHASE_STYLE = {"extension": "-", "flexion": "--"}
 GENERATED_NOTE = "generated trial (not measured)"
+PNG_DPI = 110
+PNG_ONLY = ("png",)
+PNG_AND_SVG = ("png", "svg")
 
 
-def save_figure(fig, folder: Path, name: str) -> Path:
-    """Write ``<name>.png`` and ``.svg`` atomically and close the figure; the PNG path."""
-    folder.mkdir(parents=True, exist_ok=True)
-    png = folder / f"{name}.png"
-    try:  # temporary names, renamed into place: never a truncated figure
-        with atomic_path(png) as temp:
-            fig.savefig(temp, format="png", dpi=110, bbox_inches="tight")
-        with atomic_path(folder / f"{name}.svg") as temp:
-            fig.savefig(temp, format="svg", bbox_inches="tight")
+@dataclass(frozen=True)
+class RenderedFigure:
+    """A figure rendered in memory: its file name stem and the bytes of each format."""
+
+    name: str
+    data: dict[str, bytes]  # "png" (always first) and "svg" when asked for
+
+    def file_names(self) -> list[str]:
+        """``<name>.png`` (and ``.svg``): the files :func:`write_figure` writes."""
+        return [f"{self.name}.{ext}" for ext in self.data]
+
+
+def render_figure(fig, name: str, formats: Sequence[str] = PNG_ONLY) -> RenderedFigure:
+    """Render ``fig`` as each format (PNG first; ``bbox_inches="tight"``) and close it."""
+    title = fig.get_suptitle() if hasattr(fig, "get_suptitle") else ""  # matplotlib >= 3.8
+    data = {}
+    try:
+        for ext in formats:
+            stream = io.BytesIO()
+            if ext == "png":
+                fig.savefig(stream, format="png", dpi=PNG_DPI, bbox_inches="tight",
+                            metadata={"Title": title} if title else None)
+            else:
+                fig.savefig(stream, format=ext, bbox_inches="tight")
+            data[ext] = stream.getvalue()
     finally:
         plt.close(fig)
-    return png
+    return RenderedFigure(name, data)
+
+
+def write_figure(figure: RenderedFigure, folder: Path) -> Path:
+    """Write a rendered figure's files into ``folder`` atomically; the PNG path."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for ext, data in figure.data.items():  # temporary names, renamed into place
+        with atomic_path(folder / f"{figure.name}.{ext}") as temp:
+            temp.write_bytes(data)
+    return folder / f"{figure.name}.png"
+
+
+def save_figure(fig, folder: Path, name: str,
+                formats: Sequence[str] = PNG_AND_SVG) -> Path:
+    """Write ``<name>.png`` and ``.svg`` (or ``formats``) atomically and close the figure;
+    the PNG path."""
+    return write_figure(render_figure(fig, name, formats), folder)
 
 
 def _criteria(table: pd.DataFrame) -> list[str]:
     return list(dict.fromkeys(table["criterion"]))
 
 
-def isokinetic_muscle_forces(table: pd.DataFrame, folder: Path, note: str = GENERATED_NOTE,
-                             planes: str = "3d", title: str = "Isokinetic") -> Path:
+def isokinetic_muscle_forces(table: pd.DataFrame, note: str = GENERATED_NOTE,
+                             planes: str = "3d", title: str = "Isokinetic",
+                             formats: Sequence[str] = PNG_ONLY) -> RenderedFigure:
     """One panel per muscle line: force [BW] vs flexion, criteria overlaid, phases styled."""
     rows = table[table["planes"] == planes]
     muscles = muscle_columns(table.columns)
@@ -69,15 +111,16 @@ def isokinetic_muscle_forces(table: pd.DataFrame, folder: Path, note: str = GENE
     axes[0, 0].legend(fontsize=7)
     fig.suptitle(f"{title}, muscle forces ({planes}; solid: extension, dashed: "
                  f"flexion) - {note}")
-    return save_figure(fig, folder, "isokinetic_muscle_forces")
+    return render_figure(fig, "isokinetic_muscle_forces", formats)
 
 
-def isokinetic_reaction(table: pd.DataFrame, folder: Path, note: str = GENERATED_NOTE,
-                        planes: str = "3d", title: str = "Isokinetic") -> Path:
+def isokinetic_reaction(table: pd.DataFrame, note: str = GENERATED_NOTE,
+                        planes: str = "3d", title: str = "Isokinetic",
+                        formats: Sequence[str] = PNG_ONLY) -> RenderedFigure:
     """Anterior-posterior shear and compression [BW] vs flexion per criterion."""
     rows = table[table["planes"] == planes]
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5), sharex=True)
-    for ax, column, title in ((axes[0], "ap_shear_BW", "anterior-posterior shear "
+    for ax, column, panel in ((axes[0], "ap_shear_BW", "anterior-posterior shear "
                                "(+ anterior on tibia)"), (axes[1], "compression_BW",
                                                           "compression")):
         for k, criterion in enumerate(_criteria(rows)):
@@ -85,17 +128,18 @@ def isokinetic_reaction(table: pd.DataFrame, folder: Path, note: str = GENERATED
                 part = rows[(rows["criterion"] == criterion) & (rows["phase"] == phase)]
                 ax.plot(part["flexion_deg"], part[column], style, color=f"C{k}",
                         label=f"{criterion} {phase}")
-        ax.set_title(title)
+        ax.set_title(panel)
         ax.set_xlabel("flexion [deg]")
         ax.set_ylabel("force [BW]")
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7)
     fig.suptitle(f"{title}, tibiofemoral joint reaction ({planes}) - {note}")
-    return save_figure(fig, folder, "isokinetic_joint_reaction")
+    return render_figure(fig, "isokinetic_joint_reaction", formats)
 
 
-def isometric_summary(table: pd.DataFrame, folder: Path, extensors: Sequence[str],
-                      planes: str = "3d", moment_label: str = "") -> Path:
+def isometric_summary(table: pd.DataFrame, extensors: Sequence[str],
+                      planes: str = "3d", moment_label: str = "",
+                      formats: Sequence[str] = PNG_ONLY) -> RenderedFigure:
     """Summed extensors and flexors, shear and compression [BW] vs angle, per moment.
 
     Args:
@@ -124,10 +168,11 @@ def isometric_summary(table: pd.DataFrame, folder: Path, extensors: Sequence[str
         ax.set_xlabel("flexion [deg]")
     axes[0, 0].legend(fontsize=7)
     fig.suptitle(f"Isometric extension{moment_label} ({planes})")
-    return save_figure(fig, folder, "isometric")
+    return render_figure(fig, "isometric", formats)
 
 
-def antagonists_3d_vs_sagittal(table: pd.DataFrame, folder: Path) -> Path:
+def antagonists_3d_vs_sagittal(table: pd.DataFrame,
+                               formats: Sequence[str] = PNG_ONLY) -> RenderedFigure:
     """Antagonist force [BW] with (3-D) and without (sagittal) the out-of-plane equations."""
     fig, ax = plt.subplots(figsize=(8, 4.5))
     for k, criterion in enumerate(_criteria(table)):
@@ -141,12 +186,12 @@ def antagonists_3d_vs_sagittal(table: pd.DataFrame, folder: Path) -> Path:
     ax.set_title("Isometric: antagonist co-contraction, 3-D vs sagittal knee")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, ncol=2)
-    return save_figure(fig, folder, "antagonists_3d_vs_sagittal")
+    return render_figure(fig, "antagonists_3d_vs_sagittal", formats)
 
 
 def emg_agreement(time_s: np.ndarray, predicted_on: dict[str, np.ndarray],
                   emg_on: dict[str, np.ndarray], scores: dict[str, float],
-                  folder: Path) -> Path:
+                  formats: Sequence[str] = PNG_ONLY) -> RenderedFigure:
     """On/off timing of predicted force and EMG per muscle, with the agreement score."""
     names = list(emg_on)
     fig, axes = plt.subplots(len(names), 1, figsize=(9, 1.2 * len(names) + 1), sharex=True,
@@ -161,11 +206,11 @@ def emg_agreement(time_s: np.ndarray, predicted_on: dict[str, np.ndarray],
     axes[0, 0].legend(fontsize=7, loc="upper right")
     axes[-1, 0].set_xlabel("time [s]")
     fig.suptitle("EMG vs predicted on/off (agreement: % of samples in the same state)")
-    return save_figure(fig, folder, "emg_agreement")
+    return render_figure(fig, "emg_agreement", formats)
 
 
-def trial_moments(table: pd.DataFrame, folder: Path, note: str = GENERATED_NOTE,
-                  title: str = "Isokinetic") -> Path:
+def trial_moments(table: pd.DataFrame, note: str = GENERATED_NOTE,
+                  title: str = "Isokinetic", formats: Sequence[str] = PNG_ONLY) -> RenderedFigure:
     """The trial's knee torques from inverse dynamics (flexion, varus, rotation) vs time."""
     rows = table[(table["criterion"] == table["criterion"].iloc[0])
                  & (table["planes"] == table["planes"].iloc[0])]
@@ -177,11 +222,12 @@ def trial_moments(table: pd.DataFrame, folder: Path, note: str = GENERATED_NOTE,
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("time [s]")
     fig.suptitle(f"{title}: knee torques the muscles must produce (RNEA) - {note}")
-    return save_figure(fig, folder, "isokinetic_trial_moments")
+    return render_figure(fig, "isokinetic_trial_moments", formats)
 
 
-def contact_forces(isometric: pd.DataFrame, isokinetic: pd.DataFrame, folder: Path,
-                   note: str = GENERATED_NOTE, title: str = "Isokinetic") -> Path:
+def contact_forces(isometric: pd.DataFrame, isokinetic: pd.DataFrame,
+                   note: str = GENERATED_NOTE, title: str = "Isokinetic",
+                   formats: Sequence[str] = PNG_ONLY) -> RenderedFigure:
     """The contact joint model's medial and lateral condyle forces [BW] vs flexion, per
     criterion: isokinetic (solid: extension, dashed: flexion) and isometric."""
     fig, axes = plt.subplots(2, 2, figsize=(12, 8), sharex=True)
@@ -208,4 +254,4 @@ def contact_forces(isometric: pd.DataFrame, isokinetic: pd.DataFrame, folder: Pa
     axes[0, 0].legend(fontsize=7)
     axes[1, 0].legend(fontsize=7)
     fig.suptitle("Contact joint model: medial and lateral tibiofemoral contact forces")
-    return save_figure(fig, folder, "contact_forces")
+    return render_figure(fig, "contact_forces", formats)

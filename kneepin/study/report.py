@@ -215,6 +215,8 @@ def study_report(isometric, isokinetic, options, trial, generated, figures, knee
                   "opens in a browser, no server).",
                   ""]
     lines += ["## Figures", ""] + [f"![{f}]({f})" for f in figures] + [""]
+    if getattr(options, "svg", False):
+        lines += ["Each figure is also an SVG beside its PNG.", ""]
     summary = [f"{c}: peak {extensor} {numbers[c][f'peak {extensor} force'][1]:.2f} BW, peak "
                f"compression {numbers[c]['peak compression'][1]:.2f} BW" for c in criteria]
     numbers["summary"] = summary + [statement]

@@ -2,15 +2,22 @@
 
 ``kneepin study --out DIR`` runs both exercises with every criterion, 3-D and sagittal, and
 writes into DIR: ``isometric.csv``/``.sto``, ``isokinetic.csv``/``.sto``, the input trial
-(``isokinetic_trial.csv``), the figures (PNG + SVG) and ``report.md``. Nothing already in DIR
-is overwritten without ``--force``. The folder is checked and locked before anything is
-computed and every file is written atomically (:class:`kneepin.io.output.OutputFolder`).
+(``isokinetic_trial.csv``), the figures (PNG; SVG too with ``--svg``), the 3-D scene
+(``isokinetic_scene.html``) and ``report.md``. Nothing already in DIR is overwritten without
+``--force``. The folder is checked and locked before anything is computed and every file is
+written atomically (:class:`kneepin.io.output.OutputFolder`).
+
+The figures and the scene are rendered in a background process
+(:mod:`kneepin.study.background`) while the main process solves and writes the tables: the
+isometric figures while the isokinetic trial is solved, the isokinetic ones and the scene
+while the tables are written. The background process renders in memory; the main process
+writes every file.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -53,6 +60,13 @@ class StudyOptions:
     progress: bool = True
     urdf_path: Path | None = None
     ligaments: str = DEFAULT_LIGAMENTS  # the contact joint model's bundles (planes "contact")
+    svg: bool = False  # write each figure as SVG too (PNG always)
+    background: bool = True  # render figures and scene in a forked process while solving
+
+    @property
+    def figure_formats(self) -> tuple[str, ...]:
+        """The figures' file formats: ("png",) or ("png", "svg")."""
+        return ("png", "svg") if self.svg else ("png",)
 
 
 def _progress(total: int, label: str, enabled: bool):
@@ -85,28 +99,49 @@ def run_isometric(muscles: MuscleSet, options: StudyOptions) -> pd.DataFrame:
     return result.to_dataframe()
 
 
-def run_isokinetic(muscles: MuscleSet, trial: TrialData, options: StudyOptions) -> pd.DataFrame:
+def run_isokinetic(muscles: MuscleSet, trial: TrialData, options: StudyOptions,
+                   first_solved: Callable[[pd.DataFrame], None] | None = None) -> pd.DataFrame:
     """A trial for every criterion and planes: one table, ``phase`` = "extension" where the
-    (smoothed) flexion decreases, "flexion" where it increases."""
+    (smoothed) flexion decreases, "flexion" where it increases.
+
+    Args:
+        first_solved: called with the table of the shown kinematic model (3-D if run) as
+            soon as it is solved, before the other models are (the study renders its
+            figures meanwhile); the models are solved in two passes then. Each (criterion,
+            planes) is solved by its own allocator along the trial either way, so the
+            table is the one of a single pass.
+    """
     samples = samples_of(muscles.knee, trial)
     phases = ["extension" if s.v[0] <= 0.0 else "flexion" for s in samples]
-    with _progress(len(samples), "isokinetic", options.progress) as bar:
-        result = solve_trial(muscles, samples, options.criteria, options.planes,
-                             options.max_stress_pa, options.reserves,
-                             extra_columns={"phase": phases}, progress=bar.update,
-                             ligaments=options.ligaments)
-    return result.to_dataframe()
+    passes = [tuple(options.planes)]
+    if first_solved is not None and len(options.planes) > 1:
+        shown = _shown_planes(options)
+        passes = [(shown,), tuple(p for p in options.planes if p != shown)]
+    results = {}
+    with _progress(len(samples) * len(passes), "isokinetic", options.progress) as bar:
+        for planes in passes:
+            result = solve_trial(muscles, samples, options.criteria, planes,
+                                 options.max_stress_pa, options.reserves,
+                                 extra_columns={"phase": phases}, progress=bar.update,
+                                 ligaments=options.ligaments)
+            if first_solved is not None and len(passes) > 1 and not results:
+                first_solved(result.to_dataframe())
+            results.update(result.results)
+    ordered = {(c, p): results[c, p] for c in options.criteria for p in options.planes}
+    table = replace(result, results=ordered).to_dataframe()
+    if first_solved is not None and len(passes) == 1:
+        first_solved(table)
+    return table
 
 
-def planned_files(out: Path, with_emg: bool, with_contact: bool = False) -> list[Path]:
-    """Every file ``run_study`` writes into ``out``."""
+def planned_files(out: Path, with_emg: bool, with_contact: bool = False,
+                  formats: Sequence[str] = ("png",)) -> list[Path]:
+    """Every file ``run_study`` writes into ``out`` (figures in ``formats``)."""
     names = ["isometric.csv", "isometric.sto", "isokinetic.csv", "isokinetic.sto",
              "isokinetic_trial.csv", "report.md", SCENE_HTML]
-    names += [f"{f}.{ext}" for f in FIGURES for ext in ("png", "svg")]
-    if with_contact:
-        names += ["contact_forces.png", "contact_forces.svg"]
-    if with_emg:
-        names += ["emg_agreement.png", "emg_agreement.svg"]
+    figures = list(FIGURES) + (["contact_forces"] if with_contact else []) + (
+        ["emg_agreement"] if with_emg else [])
+    names += [f"{f}.{ext}" for f in figures for ext in formats]
     return [out / n for n in names]
 
 
@@ -129,14 +164,15 @@ def run_study(out: Path, options: StudyOptions, force: bool = False,
     out = Path(out)
     if folder is None:
         with output_folder(out, planned_files(out, options.emg_path is not None,
-                                              "contact" in options.planes),
+                                              "contact" in options.planes,
+                                              options.figure_formats),
                            force) as entered:
             return _run_study(out, options, entered)
     return _run_study(out, options, folder)
 
 
 def _run_study(out: Path, options: StudyOptions, folder: OutputFolder) -> dict[str, object]:
-    from kneepin.study import figures as plots
+    from kneepin.study.background import Background
     from kneepin.study.report import study_report
 
     knee = load_knee_model(options.posture, options.urdf_path)
@@ -149,35 +185,125 @@ def _run_study(out: Path, options: StudyOptions, folder: OutputFolder) -> dict[s
         trial, generated = generated_isokinetic_trial(knee), True
     if emg_data is not None:  # before computing: the EMG must cover the trial
         check_emg_covers(options.emg_path, emg_data[0], trial.time_s)
-    isometric = run_isometric(muscles, options)
-    isokinetic = run_isokinetic(muscles, trial, options)
+    labels = TrialLabels.of(trial, generated)
+    with Background(options.background) as background:
+        renders = Renders(background, options, labels)
+        isometric = run_isometric(muscles, options)
+        renders.isometric(isometric, extensors(muscles))
+        isokinetic = run_isokinetic(muscles, trial, options, first_solved=renders.shown)
+        renders.isokinetic(isometric, isokinetic)
+        emg = None if emg_data is None else _emg(emg_data, isokinetic, muscles)
+        if emg is not None:
+            renders.emg(emg[1])
+        _write_tables(out, isometric, isokinetic, trial)
+        figures = renders.write(out)
+    text, numbers = study_report(isometric, isokinetic, options, trial, generated, figures,
+                                 knee, emg, SCENE_HTML, extensor=_main_extensor(muscles))
+    write_text(folder.path("report.md"), text)
+    return numbers
+
+
+def _write_tables(out: Path, isometric: pd.DataFrame, isokinetic: pd.DataFrame,
+                  trial: TrialData) -> None:
+    """The result tables (CSV and STO) and the input trial, written atomically."""
     for name, table in (("isometric", isometric), ("isokinetic", isokinetic)):
         write_table_csv(table, out / f"{name}.csv", force=True)
         write_sto(table, out / f"{name}.sto", force=True, name=f"kneepin {name}")
     write_trial_csv(trial, out / "isokinetic_trial.csv", force=True)
-    note = "generated trial (not measured)" if generated else f"trial {trial.source}"
-    title = (f"Isokinetic {ISOKINETIC_SPEED_DEG_S:g} deg/s" if generated
-             else f"Trial {Path(trial.source).name}")
-    shown = "3d" if "3d" in options.planes else options.planes[0]
-    moment_label = (f", {ISOMETRIC_EXTENSION_NM:g} N m with a {ISOMETRIC_AXIAL_NM:g} N m "
-                    "internal/external moment")
-    figures = [plots.isokinetic_muscle_forces(isokinetic, out, note, shown, title),
-               plots.isokinetic_reaction(isokinetic, out, note, shown, title),
-               plots.isometric_summary(isometric, out, extensors(muscles), shown, moment_label),
-               plots.antagonists_3d_vs_sagittal(isometric, out),
-               plots.trial_moments(isokinetic, out, note, title)]
-    if "contact" in options.planes:
-        figures.append(plots.contact_forces(isometric, isokinetic, out, note, title))
-    emg = None
-    if emg_data is not None:
-        emg = _emg(emg_data, isokinetic, muscles, out)
-        figures.append(out / "emg_agreement.png")
-    scene_file = _scene_html(knee, muscles, isokinetic, options, out, note)
-    text, numbers = study_report(isometric, isokinetic, options, trial, generated,
-                                 [f.name for f in figures], knee, emg, scene_file,
-                                 extensor=_main_extensor(muscles))
-    write_text(folder.path("report.md"), text)
-    return numbers
+
+
+@dataclass(frozen=True)
+class TrialLabels:
+    """How the figures and the scene name the isokinetic trial."""
+
+    note: str  # "generated trial (not measured)" or "trial PATH"
+    title: str  # "Isokinetic 60 deg/s" or "Trial NAME"
+
+    @classmethod
+    def of(cls, trial: TrialData, generated: bool) -> TrialLabels:
+        if generated:
+            return cls("generated trial (not measured)",
+                       f"Isokinetic {ISOKINETIC_SPEED_DEG_S:g} deg/s")
+        return cls(f"trial {trial.source}", f"Trial {Path(trial.source).name}")
+
+
+class Renders:
+    """The study's figures and scene, each submitted to the background process as soon as
+    its table is solved (the isometric figures while the isokinetic trial is solved, the
+    shown model's while the other models are), then written by :meth:`write`."""
+
+    def __init__(self, background, options: StudyOptions, labels: TrialLabels) -> None:
+        self.background, self.options, self.labels = background, options, labels
+        self.formats = options.figure_formats
+        self.pending: dict[str, object] = {}
+        background.submit(_import_renderers)  # matplotlib and meshcat, while solving
+
+    def _submit(self, name: str, function: Callable, *args) -> None:
+        self.pending[name] = self.background.submit(function, *args)
+
+    def isometric(self, isometric: pd.DataFrame, extensor_names: list[str]) -> None:
+        """The isometric figures."""
+        from kneepin.study import figures as plots
+
+        moment_label = (f", {ISOMETRIC_EXTENSION_NM:g} N m with a {ISOMETRIC_AXIAL_NM:g} N m "
+                        "internal/external moment")
+        self._submit("isometric", plots.isometric_summary, isometric, extensor_names,
+                     _shown_planes(self.options), moment_label, self.formats)
+        self._submit("antagonists_3d_vs_sagittal", plots.antagonists_3d_vs_sagittal,
+                     isometric, self.formats)
+
+    def shown(self, shown: pd.DataFrame) -> None:
+        """The figures and scene of the shown kinematic model's isokinetic table."""
+        from kneepin.study import figures as plots
+
+        note, title, planes = self.labels.note, self.labels.title, _shown_planes(self.options)
+        self._submit("isokinetic_muscle_forces", plots.isokinetic_muscle_forces, shown, note,
+                     planes, title, self.formats)
+        self._submit("isokinetic_joint_reaction", plots.isokinetic_reaction, shown, note,
+                     planes, title, self.formats)
+        self._submit(SCENE_HTML, scene_page, self.options, shown, note)
+
+    def isokinetic(self, isometric: pd.DataFrame, isokinetic: pd.DataFrame) -> None:
+        """The figures of the whole isokinetic table (and the contact model's)."""
+        from kneepin.study import figures as plots
+
+        note, title = self.labels.note, self.labels.title
+        self._submit("isokinetic_trial_moments", plots.trial_moments, isokinetic, note, title,
+                     self.formats)
+        if "contact" in self.options.planes:
+            self._submit("contact_forces", plots.contact_forces, isometric, isokinetic, note,
+                         title, self.formats)
+
+    def emg(self, comparison) -> None:
+        """The EMG agreement figure."""
+        self._submit("emg_agreement", _emg_figure, comparison, self.formats)
+
+    def write(self, out: Path) -> list[str]:
+        """Wait for each render and write it (atomically); the figures' PNG names, in the
+        report's order."""
+        from kneepin.study.figures import write_figure
+
+        write_text(out / SCENE_HTML, self.pending.pop(SCENE_HTML).result())
+        names = figure_order(self.options, "emg_agreement" in self.pending)
+        return [write_figure(self.pending[name].result(), out).name for name in names]
+
+
+def figure_order(options: StudyOptions, with_emg: bool) -> list[str]:
+    """The study's figures in the report's order."""
+    return (list(FIGURES) + (["contact_forces"] if "contact" in options.planes else [])
+            + (["emg_agreement"] if with_emg else []))
+
+
+def _import_renderers() -> None:
+    """Import matplotlib and meshcat (the background process's first job: ~0.7 s)."""
+    import kneepin.study.figures  # noqa: F401
+    import kneepin.viz.results  # noqa: F401
+    import kneepin.viz.scene  # noqa: F401
+
+
+def _shown_planes(options: StudyOptions) -> str:
+    """The kinematic model the figures and the scene show: 3-D if run."""
+    return "3d" if "3d" in options.planes else options.planes[0]
 
 
 def check_emg_covers(path: Path, emg_time_s: np.ndarray, time_s: np.ndarray) -> None:
@@ -195,22 +321,23 @@ def _main_extensor(muscles: MuscleSet) -> str:
     return max(names, key=lambda name: f0[name])
 
 
-def _scene_html(knee, muscles, isokinetic: pd.DataFrame, options: StudyOptions, out: Path,
-                note: str) -> str:
-    """The animated 3-D scene of the isokinetic trial (first and last criteria side by side)."""
+def scene_page(options: StudyOptions, isokinetic: pd.DataFrame, note: str) -> str:
+    """The animated 3-D scene of the isokinetic trial (first and last criteria side by side)
+    as one HTML page (<= 200 frames). Loads the study's model (in the background process,
+    the one forked with it)."""
     from kneepin.viz.results import scene_from_results
 
-    planes = "3d" if "3d" in options.planes else options.planes[0]
+    knee = load_knee_model(options.posture, options.urdf_path)
     every = max(1, int(np.ceil(isokinetic["time_s"].nunique() / 200)))  # <= 200 frames
     shown = list(dict.fromkeys([options.criteria[0], options.criteria[-1]]))  # e.g. J1 vs J4
-    scene = scene_from_results(knee, muscles, isokinetic, shown, planes, every)
-    scene.export_html(out / SCENE_HTML, title=f"kneepin isokinetic - {note}")
-    return SCENE_HTML
+    scene = scene_from_results(knee, knee.muscles, isokinetic, shown, _shown_planes(options),
+                               every)
+    return scene.static_html(title=f"kneepin isokinetic - {note}")
 
 
-def _emg(emg_data, isokinetic: pd.DataFrame, muscles: MuscleSet, out: Path):
-    """EMG vs the first criterion's forces (3-D if run, else the kinematic model run)."""
-    from kneepin.study import figures as plots
+def _emg(emg_data, isokinetic: pd.DataFrame, muscles: MuscleSet):
+    """EMG vs the first criterion's forces (3-D if run, else the kinematic model run):
+    (criterion, :class:`kneepin.study.emg.EmgComparison`)."""
     from kneepin.study.emg import compare_with_emg
 
     emg_time, envelopes = emg_data
@@ -221,6 +348,12 @@ def _emg(emg_data, isokinetic: pd.DataFrame, muscles: MuscleSet, out: Path):
     # unsolved samples keep their NaN forces: compare_with_emg leaves them out
     comparison = compare_with_emg(rows["time_s"].to_numpy(), rows[list(muscles.names)],
                                   emg_time, envelopes)
-    plots.emg_agreement(comparison.time_s, comparison.predicted_on, comparison.emg_on,
-                        comparison.scores, out)
     return criterion, comparison
+
+
+def _emg_figure(comparison, formats: Sequence[str]):
+    """The EMG agreement figure, rendered (a background job)."""
+    from kneepin.study import figures as plots
+
+    return plots.emg_agreement(comparison.time_s, comparison.predicted_on, comparison.emg_on,
+                               comparison.scores, formats)

@@ -18,13 +18,36 @@ from typing import Any
 import umsgpack
 import zmq
 
+try:  # the C packer (a dependency of dask's distributed): the same bytes, 10x faster
+    import msgpack
+except ImportError:  # pragma: no cover - umsgpack (meshcat's) packs alone
+    msgpack = None
+
 from kneepin.exceptions import KneepinError
 from kneepin.viz.meshcat_io import meshcat
 
 
 def _pack(command: dict) -> bytes:
-    """msgpack bytes of a command, floats in single precision (what three.js keeps)."""
+    """msgpack bytes of a command, floats in single precision (what three.js keeps); the
+    bytes of meshcat's own packer (umsgpack), by the C packer when it is installed."""
+    if msgpack is None:
+        return _pack_pure(command)
+    try:
+        return msgpack.packb(command, use_single_float=True, default=_ext_type)
+    except TypeError:  # a value only umsgpack knows: pack it as meshcat does
+        return _pack_pure(command)
+
+
+def _pack_pure(command: dict) -> bytes:
+    """:func:`_pack` by umsgpack (pure Python), as meshcat packs."""
     return umsgpack.packb(command, force_float_precision="single")
+
+
+def _ext_type(value: Any) -> Any:
+    """umsgpack's extension values (meshcat's typed arrays) for the C packer."""
+    if isinstance(value, umsgpack.Ext):
+        return msgpack.ExtType(value.type, value.data)
+    raise TypeError(f"cannot pack a {type(value).__name__}")
 
 
 class _Node:
