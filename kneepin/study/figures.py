@@ -3,8 +3,9 @@ weight.
 
 Each study figure function takes the study's result tables (pandas DataFrames with the
 columns of :mod:`kneepin.io.columns`, plus ``phase`` or ``moment``) and renders the figure
-``<name>`` in memory as a :class:`RenderedFigure` (PNG, plus SVG if ``formats`` asks for it),
-which :func:`write_figure` writes into a folder atomically. Rendering writes no file, so the
+``<name>`` in memory as a :class:`~kneepin.study.rendered.RenderedFigure` (PNG, plus SVG if
+``formats`` asks for it), which :func:`~kneepin.study.rendered.write_figure` writes into a
+folder atomically. Rendering writes no file, so the
 study can render in a background process while the main one writes
 (:mod:`kneepin.study.background`). The muscles are the table's muscle columns, so any muscle
 set is drawn. The PNG's ``Title`` metadata is the figure's title.
@@ -13,7 +14,6 @@ set is drawn. The PNG's ``Title`` metadata is the figure's title.
 from __future__ import annotations
 
 import io
-from dataclasses import dataclass
 from pathlib import Path
 
 import matplotlib
@@ -26,25 +26,13 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from kneepin.io.columns import muscle_columns  # noqa: E402
-from kneepin.io.output import atomic_path  # noqa: E402
+from kneepin.study.rendered import RenderedFigure, write_figure  # noqa: E402
 
 PHASE_STYLE = {"extension": "-", "flexion": "--"}
 GENERATED_NOTE = "generated trial (not measured)"
 PNG_DPI = 110
 PNG_ONLY = ("png",)
 PNG_AND_SVG = ("png", "svg")
-
-
-@dataclass(frozen=True)
-class RenderedFigure:
-    """A figure rendered in memory: its file name stem and the bytes of each format."""
-
-    name: str
-    data: dict[str, bytes]  # "png" (always first) and "svg" when asked for
-
-    def file_names(self) -> list[str]:
-        """``<name>.png`` (and ``.svg``): the files :func:`write_figure` writes."""
-        return [f"{self.name}.{ext}" for ext in self.data]
 
 
 def render_figure(fig, name: str, formats: Sequence[str] = PNG_ONLY) -> RenderedFigure:
@@ -65,15 +53,6 @@ def render_figure(fig, name: str, formats: Sequence[str] = PNG_ONLY) -> Rendered
     return RenderedFigure(name, data)
 
 
-def write_figure(figure: RenderedFigure, folder: Path) -> Path:
-    """Write a rendered figure's files into ``folder`` atomically; the PNG path."""
-    folder.mkdir(parents=True, exist_ok=True)
-    for ext, data in figure.data.items():  # temporary names, renamed into place
-        with atomic_path(folder / f"{figure.name}.{ext}") as temp:
-            temp.write_bytes(data)
-    return folder / f"{figure.name}.png"
-
-
 def save_figure(fig, folder: Path, name: str,
                 formats: Sequence[str] = PNG_AND_SVG) -> Path:
     """Write ``<name>.png`` and ``.svg`` (or ``formats``) atomically and close the figure;
@@ -83,6 +62,18 @@ def save_figure(fig, folder: Path, name: str,
 
 def _criteria(table: pd.DataFrame) -> list[str]:
     return list(dict.fromkeys(table["criterion"]))
+
+
+def _phase_curves(rows: pd.DataFrame, columns: Sequence[str]) -> list[tuple]:
+    """For each criterion and phase (in drawing order): (colour index, criterion, phase,
+    line style, flexion [deg] array, {column: array}), each selected once for every panel."""
+    curves = []
+    for k, criterion in enumerate(_criteria(rows)):
+        for phase, style in PHASE_STYLE.items():
+            part = rows[(rows["criterion"] == criterion) & (rows["phase"] == phase)]
+            curves.append((k, criterion, phase, style, part["flexion_deg"].to_numpy(),
+                           {c: part[c].to_numpy() for c in columns}))
+    return curves
 
 
 def isokinetic_muscle_forces(table: pd.DataFrame, note: str = GENERATED_NOTE,
@@ -96,12 +87,11 @@ def isokinetic_muscle_forces(table: pd.DataFrame, note: str = GENERATED_NOTE,
                              squeeze=False)
     for ax in axes.flat[len(muscles):]:
         ax.set_visible(False)
+    curves = _phase_curves(rows, [f"{m}_BW" for m in muscles])
     for ax, muscle in zip(axes.flat, muscles):
-        for k, criterion in enumerate(_criteria(rows)):
-            for phase, style in PHASE_STYLE.items():
-                part = rows[(rows["criterion"] == criterion) & (rows["phase"] == phase)]
-                ax.plot(part["flexion_deg"], part[f"{muscle}_BW"], style, color=f"C{k}",
-                        label=f"{criterion} {phase}")
+        for k, criterion, phase, style, flexion, columns in curves:
+            ax.plot(flexion, columns[f"{muscle}_BW"], style, color=f"C{k}",
+                    label=f"{criterion} {phase}")
         ax.set_title(muscle)
         ax.grid(alpha=0.3)
     for ax in axes[-1]:
@@ -119,15 +109,14 @@ def isokinetic_reaction(table: pd.DataFrame, note: str = GENERATED_NOTE,
                         formats: Sequence[str] = PNG_ONLY) -> RenderedFigure:
     """Anterior-posterior shear and compression [BW] vs flexion per criterion."""
     rows = table[table["planes"] == planes]
+    curves = _phase_curves(rows, ["ap_shear_BW", "compression_BW"])
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5), sharex=True)
     for ax, column, panel in ((axes[0], "ap_shear_BW", "anterior-posterior shear "
                                "(+ anterior on tibia)"), (axes[1], "compression_BW",
                                                           "compression")):
-        for k, criterion in enumerate(_criteria(rows)):
-            for phase, style in PHASE_STYLE.items():
-                part = rows[(rows["criterion"] == criterion) & (rows["phase"] == phase)]
-                ax.plot(part["flexion_deg"], part[column], style, color=f"C{k}",
-                        label=f"{criterion} {phase}")
+        for k, criterion, phase, style, flexion, columns in curves:
+            ax.plot(flexion, columns[column], style, color=f"C{k}",
+                    label=f"{criterion} {phase}")
         ax.set_title(panel)
         ax.set_xlabel("flexion [deg]")
         ax.set_ylabel("force [BW]")

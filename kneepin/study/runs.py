@@ -241,47 +241,45 @@ class Renders:
     def _submit(self, name: str, function: Callable, *args) -> None:
         self.pending[name] = self.background.submit(function, *args)
 
+    def _figure(self, name: str, plot: str, *args) -> None:
+        """Submit the figure ``name`` drawn by ``kneepin.study.figures.<plot>(*args)``
+        (named, so that matplotlib is imported by the background process only)."""
+        self._submit(name, render_figure, plot, *args, self.formats)
+
     def isometric(self, isometric: pd.DataFrame, extensor_names: list[str]) -> None:
         """The isometric figures."""
-        from kneepin.study import figures as plots
-
         moment_label = (f", {ISOMETRIC_EXTENSION_NM:g} N m with a {ISOMETRIC_AXIAL_NM:g} N m "
                         "internal/external moment")
-        self._submit("isometric", plots.isometric_summary, isometric, extensor_names,
-                     _shown_planes(self.options), moment_label, self.formats)
-        self._submit("antagonists_3d_vs_sagittal", plots.antagonists_3d_vs_sagittal,
-                     isometric, self.formats)
+        self._figure("isometric", "isometric_summary", isometric, extensor_names,
+                     _shown_planes(self.options), moment_label)
+        self._figure("antagonists_3d_vs_sagittal", "antagonists_3d_vs_sagittal", isometric)
 
     def shown(self, shown: pd.DataFrame) -> None:
         """The figures and scene of the shown kinematic model's isokinetic table."""
-        from kneepin.study import figures as plots
-
         note, title, planes = self.labels.note, self.labels.title, _shown_planes(self.options)
-        self._submit("isokinetic_muscle_forces", plots.isokinetic_muscle_forces, shown, note,
-                     planes, title, self.formats)
-        self._submit("isokinetic_joint_reaction", plots.isokinetic_reaction, shown, note,
-                     planes, title, self.formats)
+        self._figure("isokinetic_muscle_forces", "isokinetic_muscle_forces", shown, note,
+                     planes, title)
+        self._figure("isokinetic_joint_reaction", "isokinetic_reaction", shown, note,
+                     planes, title)
         self._submit(SCENE_HTML, scene_page, self.options, shown, note)
 
     def isokinetic(self, isometric: pd.DataFrame, isokinetic: pd.DataFrame) -> None:
         """The figures of the whole isokinetic table (and the contact model's)."""
-        from kneepin.study import figures as plots
-
         note, title = self.labels.note, self.labels.title
-        self._submit("isokinetic_trial_moments", plots.trial_moments, isokinetic, note, title,
-                     self.formats)
+        self._figure("isokinetic_trial_moments", "trial_moments", isokinetic, note, title)
         if "contact" in self.options.planes:
-            self._submit("contact_forces", plots.contact_forces, isometric, isokinetic, note,
-                         title, self.formats)
+            self._figure("contact_forces", "contact_forces", isometric, isokinetic, note,
+                         title)
 
     def emg(self, comparison) -> None:
         """The EMG agreement figure."""
-        self._submit("emg_agreement", _emg_figure, comparison, self.formats)
+        self._figure("emg_agreement", "emg_agreement", comparison.time_s,
+                     comparison.predicted_on, comparison.emg_on, comparison.scores)
 
     def write(self, out: Path) -> list[str]:
         """Wait for each render and write it (atomically); the figures' PNG names, in the
         report's order."""
-        from kneepin.study.figures import write_figure
+        from kneepin.study.rendered import write_figure
 
         write_text(out / SCENE_HTML, self.pending.pop(SCENE_HTML).result())
         names = figure_order(self.options, "emg_agreement" in self.pending)
@@ -292,6 +290,13 @@ def figure_order(options: StudyOptions, with_emg: bool) -> list[str]:
     """The study's figures in the report's order."""
     return (list(FIGURES) + (["contact_forces"] if "contact" in options.planes else [])
             + (["emg_agreement"] if with_emg else []))
+
+
+def render_figure(plot: str, *args):
+    """``kneepin.study.figures.<plot>(*args)``: a figure rendered in memory."""
+    from kneepin.study import figures
+
+    return getattr(figures, plot)(*args)
 
 
 def _import_renderers() -> None:
@@ -349,11 +354,3 @@ def _emg(emg_data, isokinetic: pd.DataFrame, muscles: MuscleSet):
     comparison = compare_with_emg(rows["time_s"].to_numpy(), rows[list(muscles.names)],
                                   emg_time, envelopes)
     return criterion, comparison
-
-
-def _emg_figure(comparison, formats: Sequence[str]):
-    """The EMG agreement figure, rendered (a background job)."""
-    from kneepin.study import figures as plots
-
-    return plots.emg_agreement(comparison.time_s, comparison.predicted_on, comparison.emg_on,
-                               comparison.scores, formats)
