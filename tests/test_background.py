@@ -103,3 +103,24 @@ def test_ctrl_c_during_a_study_stops_both_processes_and_leaves_no_half_file(tmp_
     if out.exists():
         assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]
         assert not (out / LOCK_NAME).exists()
+
+
+def test_a_figure_failing_in_the_background_is_an_internal_error_and_leaves_no_file(
+        tmp_path, capsys, monkeypatch):
+    """A bug in a figure (raised in the background process) ends the study like one in the
+    main process: exit code 3, its message, complete files only, the folder freed."""
+    from kneepin.cli import main
+    from kneepin.study import figures
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("a plotting bug")
+
+    monkeypatch.setattr(figures, "trial_moments", broken)  # the forked worker inherits it
+    out = tmp_path / "o"
+    assert main(["study", "--out", str(out), "--criteria", "J1", "--planes", "3d",
+                 "--quiet"]) == 3
+    err = capsys.readouterr().err
+    assert err.startswith("kneepin: internal error: RuntimeError: a plotting bug"), err
+    assert "no half-written file was left" in err
+    assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]
+    assert not (out / LOCK_NAME).exists() and not (out / "report.md").exists()
