@@ -289,6 +289,29 @@ def test_figures_are_png_only_unless_svg_is_asked(tmp_path, short_trial):
         columns="iterations"), background, check_exact=False, rtol=1e-9, atol=1e-9)
 
 
+def test_shown_model_solved_first_gives_the_one_pass_table(muscles, short_trial):
+    """run_isokinetic's two passes (the shown 3-D model first, for the figures) give the
+    table of one pass: same rows, statuses and numbers; the first table is its 3-D rows."""
+    from kneepin.io.trials import read_trial
+    from kneepin.study.runs import StudyOptions, run_isokinetic
+
+    options = StudyOptions(criteria=("J1", "J3"), planes=("sagittal", "3d"), progress=False)
+    trial = read_trial(short_trial[0])
+    one_pass = run_isokinetic(muscles, trial, options)
+    first = []
+    two_passes = run_isokinetic(muscles, trial, options, first_solved=first.append)
+    assert list(two_passes["planes"][:3]) == ["sagittal"] * 3  # the options' order kept
+    pd.testing.assert_frame_equal(two_passes.drop(columns="iterations"),
+                                  one_pass.drop(columns="iterations"),
+                                  check_exact=False, rtol=1e-9, atol=1e-9)
+    (shown,) = first
+    assert set(shown["planes"]) == {"3d"}
+    pd.testing.assert_frame_equal(
+        shown.drop(columns="iterations"),
+        two_passes[two_passes["planes"] == "3d"].drop(columns="iterations").reset_index(
+            drop=True))
+
+
 def test_the_licence_pyproject_declares_is_shipped():
     import tomllib
 

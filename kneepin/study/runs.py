@@ -9,9 +9,10 @@ written atomically (:class:`kneepin.io.output.OutputFolder`).
 
 The figures and the scene are rendered in a background process
 (:mod:`kneepin.study.background`) while the main process solves and writes the tables: the
-isometric figures while the isokinetic trial is solved, the isokinetic ones and the scene
-while the tables are written. The background process renders in memory; the main process
-writes every file.
+isometric figures while the isokinetic trial is solved; the shown kinematic model (3-D) is
+solved first, and its figures and scene are rendered while the other models are solved and
+the tables written. The background process renders in memory; the main process writes
+every file.
 """
 
 from __future__ import annotations
