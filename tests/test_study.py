@@ -290,26 +290,32 @@ def test_figures_are_png_only_unless_svg_is_asked(tmp_path, short_trial):
 
 
 def test_shown_model_solved_first_gives_the_one_pass_table(muscles, short_trial):
-    """run_isokinetic's two passes (the shown 3-D model first, for the figures) give the
-    table of one pass: same rows, statuses and numbers; the first table is its 3-D rows."""
+    """run_isokinetic's staged passes (on the shown 3-D model the scene's criteria, then the
+    others, then the sagittal model; the study renders meanwhile) give the table of one
+    pass: same rows, statuses and numbers; each stage's table is its 3-D rows so far."""
     from kneepin.io.trials import read_trial
     from kneepin.study.runs import StudyOptions, run_isokinetic
+    from kneepin.viz.results import scene_from_results
 
-    options = StudyOptions(criteria=("J1", "J3"), planes=("sagittal", "3d"), progress=False)
+    options = StudyOptions(criteria=("J1", "J3", "J4"), planes=("sagittal", "3d"),
+                           progress=False)
     trial = read_trial(short_trial[0])
     one_pass = run_isokinetic(muscles, trial, options)
-    first = []
-    two_passes = run_isokinetic(muscles, trial, options, first_solved=first.append)
-    assert list(two_passes["planes"][:3]) == ["sagittal"] * 3  # the options' order kept
-    pd.testing.assert_frame_equal(two_passes.drop(columns="iterations"),
+    stages = {}
+    staged = run_isokinetic(muscles, trial, options, on_solved=stages.__setitem__)
+    assert list(staged["planes"][:3]) == ["sagittal"] * 3  # the options' order kept
+    pd.testing.assert_frame_equal(staged.drop(columns="iterations"),
                                   one_pass.drop(columns="iterations"),
                                   check_exact=False, rtol=1e-9, atol=1e-9)
-    (shown,) = first
-    assert set(shown["planes"]) == {"3d"}
-    pd.testing.assert_frame_equal(
-        shown.drop(columns="iterations"),
-        two_passes[two_passes["planes"] == "3d"].drop(columns="iterations").reset_index(
-            drop=True))
+    shown = staged[staged["planes"] == "3d"].reset_index(drop=True)
+    pd.testing.assert_frame_equal(stages["shown"], shown)
+    assert list(dict.fromkeys(stages["scene"]["criterion"])) == ["J1", "J4"]
+    assert set(stages["scene"]["planes"]) == {"3d"}
+    scenes = [scene_from_results(muscles.knee, muscles, table, ["J1", "J4"], "3d", 2)
+              for table in (stages["scene"], staged)]
+    motion = [[c for c in scene._recorder.commands() if c["type"] != "set_object"]
+              for scene in scenes]  # objects differ only by their random uuids
+    assert motion[0] == motion[1] and any(c["type"] == "set_animation" for c in motion[0])
 
 
 def test_the_licence_pyproject_declares_is_shipped():

@@ -9,10 +9,10 @@ written atomically (:class:`kneepin.io.output.OutputFolder`).
 
 The figures and the scene are rendered in a background process
 (:mod:`kneepin.study.background`) while the main process solves and writes the tables: the
-isometric figures while the isokinetic trial is solved; the shown kinematic model (3-D) is
-solved first, and its figures and scene are rendered while the other models are solved and
-the tables written. The background process renders in memory; the main process writes
-every file.
+isometric figures while the isokinetic trial is solved; on the shown kinematic model (3-D)
+the scene's criteria are solved first, then the others, and the scene and the figures are
+rendered while the rest is solved and the tables written. The background process renders
+in memory; the main process writes every file.
 """
 
 from __future__ import annotations
@@ -101,38 +101,59 @@ def run_isometric(muscles: MuscleSet, options: StudyOptions) -> pd.DataFrame:
 
 
 def run_isokinetic(muscles: MuscleSet, trial: TrialData, options: StudyOptions,
-                   first_solved: Callable[[pd.DataFrame], None] | None = None) -> pd.DataFrame:
+                   on_solved: Callable[[str, pd.DataFrame], None] | None = None
+                   ) -> pd.DataFrame:
     """A trial for every criterion and planes: one table, ``phase`` = "extension" where the
     (smoothed) flexion decreases, "flexion" where it increases.
 
     Args:
-        first_solved: called with the table of the shown kinematic model (3-D if run) as
-            soon as it is solved, before the other models are (the study renders its
-            figures meanwhile); the models are solved in two passes then. Each (criterion,
-            planes) is solved by its own allocator along the trial either way, so the
+        on_solved: with it, the shown kinematic model (3-D if run) is solved first, in two
+            passes, so that the study renders meanwhile: called with ("scene", table of the
+            scene's criteria, the first and the last) then ("shown", table of every
+            criterion) on the shown model, before the other models are solved. Each
+            (criterion, planes) is solved by its own allocator along the trial, so the
             table is the one of a single pass.
     """
     samples = samples_of(muscles.knee, trial)
     phases = ["extension" if s.v[0] <= 0.0 else "flexion" for s in samples]
-    passes = [tuple(options.planes)]
-    if first_solved is not None and len(options.planes) > 1:
-        shown = _shown_planes(options)
-        passes = [(shown,), tuple(p for p in options.planes if p != shown)]
+    passes = _isokinetic_passes(options, on_solved is not None)
     results = {}
     with _progress(len(samples) * len(passes), "isokinetic", options.progress) as bar:
-        for planes in passes:
-            result = solve_trial(muscles, samples, options.criteria, planes,
-                                 options.max_stress_pa, options.reserves,
-                                 extra_columns={"phase": phases}, progress=bar.update,
-                                 ligaments=options.ligaments)
-            if first_solved is not None and len(passes) > 1 and not results:
-                first_solved(result.to_dataframe())
+        for criteria, planes, stages in passes:
+            result = solve_trial(muscles, samples, criteria, planes, options.max_stress_pa,
+                                 options.reserves, extra_columns={"phase": phases},
+                                 progress=bar.update, ligaments=options.ligaments)
             results.update(result.results)
+            for stage in stages:  # the shown model's rows solved so far, in table order
+                on_solved(stage, replace(result, results={
+                    (c, p): results[c, p] for c in options.criteria for p in planes
+                    if (c, p) in results}).to_dataframe())
     ordered = {(c, p): results[c, p] for c in options.criteria for p in options.planes}
-    table = replace(result, results=ordered).to_dataframe()
-    if first_solved is not None and len(passes) == 1:
-        first_solved(table)
-    return table
+    return replace(result, results=ordered).to_dataframe()
+
+
+def scene_criteria(options: StudyOptions) -> list[str]:
+    """The criteria the scene shows side by side: the first and the last (e.g. J1 vs J4)."""
+    return list(dict.fromkeys([options.criteria[0], options.criteria[-1]]))
+
+
+def _isokinetic_passes(options: StudyOptions, staged: bool) -> list[tuple]:
+    """(criteria, planes, stages reported after it) of each solving pass: one pass, or
+    (staged) the scene's criteria on the shown model ("scene"), the other criteria on it
+    ("shown"), then the other models."""
+    criteria, planes = tuple(options.criteria), tuple(options.planes)
+    if not staged:
+        return [(criteria, planes, ())]
+    shown = (_shown_planes(options),)
+    first = tuple(scene_criteria(options))
+    rest = tuple(c for c in criteria if c not in first)
+    others = tuple(p for p in planes if p not in shown)
+    passes = [(first, shown, ("scene",) if rest else ("scene", "shown"))]
+    if rest:
+        passes.append((rest, shown, ("shown",)))
+    if others:
+        passes.append((criteria, others, ()))
+    return passes
 
 
 def planned_files(out: Path, with_emg: bool, with_contact: bool = False,
@@ -191,7 +212,7 @@ def _run_study(out: Path, options: StudyOptions, folder: OutputFolder) -> dict[s
         renders = Renders(background, options, labels)
         isometric = run_isometric(muscles, options)
         renders.isometric(isometric, extensors(muscles))
-        isokinetic = run_isokinetic(muscles, trial, options, first_solved=renders.shown)
+        isokinetic = run_isokinetic(muscles, trial, options, on_solved=renders.solved)
         renders.isokinetic(isometric, isokinetic)
         emg = None if emg_data is None else _emg(emg_data, isokinetic, muscles)
         if emg is not None:
@@ -231,7 +252,8 @@ class TrialLabels:
 class Renders:
     """The study's figures and scene, each submitted to the background process as soon as
     its table is solved (the isometric figures while the isokinetic trial is solved, the
-    shown model's while the other models are), then written by :meth:`write`."""
+    scene and the shown model's figures while the other criteria and models are), then
+    written by :meth:`write`."""
 
     def __init__(self, background, options: StudyOptions, labels: TrialLabels) -> None:
         self.background, self.options, self.labels = background, options, labels
@@ -255,14 +277,17 @@ class Renders:
                      _shown_planes(self.options), moment_label)
         self._figure("antagonists_3d_vs_sagittal", "antagonists_3d_vs_sagittal", isometric)
 
-    def shown(self, shown: pd.DataFrame) -> None:
-        """The figures and scene of the shown kinematic model's isokinetic table."""
+    def solved(self, stage: str, shown: pd.DataFrame) -> None:
+        """A stage of the isokinetic solve (:func:`run_isokinetic`): the scene once its
+        criteria are solved on the shown model, the figures once every criterion is."""
         note, title, planes = self.labels.note, self.labels.title, _shown_planes(self.options)
+        if stage == "scene":
+            self._submit(SCENE_HTML, scene_page, self.options, shown, note)
+            return
         self._figure("isokinetic_muscle_forces", "isokinetic_muscle_forces", shown, note,
                      planes, title)
         self._figure("isokinetic_joint_reaction", "isokinetic_reaction", shown, note,
                      planes, title)
-        self._submit(SCENE_HTML, scene_page, self.options, shown, note)
 
     def isokinetic(self, isometric: pd.DataFrame, isokinetic: pd.DataFrame) -> None:
         """The figures of the whole isokinetic table (and the contact model's)."""
@@ -335,9 +360,8 @@ def scene_page(options: StudyOptions, isokinetic: pd.DataFrame, note: str) -> st
 
     knee = load_knee_model(options.posture, options.urdf_path)
     every = max(1, int(np.ceil(isokinetic["time_s"].nunique() / 200)))  # <= 200 frames
-    shown = list(dict.fromkeys([options.criteria[0], options.criteria[-1]]))  # e.g. J1 vs J4
-    scene = scene_from_results(knee, knee.muscles, isokinetic, shown, _shown_planes(options),
-                               every)
+    scene = scene_from_results(knee, knee.muscles, isokinetic, scene_criteria(options),
+                               _shown_planes(options), every)
     return scene.static_html(title=f"kneepin isokinetic - {note}")
 
 
