@@ -248,6 +248,10 @@ def png_title(path: Path) -> str:
         return image.text.get("Title", "")
 
 
+# columns that vary from run to run of the same solve (as before the study's background
+# process): the solver's iteration counts, and status_reason's text of reserve torques that
+# are zero but for their last bits (e.g. "flexion 1.992e-18" vs "2.07e-18")
+RUN_TO_RUN = ["iterations", "status_reason"]
 ISOKINETIC_FIGURES = ("isokinetic_muscle_forces", "isokinetic_joint_reaction",
                       "isokinetic_trial_moments")
 
@@ -283,10 +287,9 @@ def test_figures_are_png_only_unless_svg_is_asked(tmp_path, short_trial):
                                    progress=False, background=False))
     for name in FIGURES:
         assert png_title(serial / f"{name}.png") == png_title(tmp_path / "png" / f"{name}.png")
-    # the solver's iteration counts (and last bits) vary from run to run, as they did before
-    background = pd.read_csv(tmp_path / "png" / "isokinetic.csv").drop(columns="iterations")
+    background = pd.read_csv(tmp_path / "png" / "isokinetic.csv").drop(columns=RUN_TO_RUN)
     pd.testing.assert_frame_equal(pd.read_csv(serial / "isokinetic.csv").drop(
-        columns="iterations"), background, check_exact=False, rtol=1e-9, atol=1e-9)
+        columns=RUN_TO_RUN), background, check_exact=False, rtol=1e-9, atol=1e-9)
 
 
 def test_shown_model_solved_first_gives_the_one_pass_table(muscles, short_trial):
@@ -304,8 +307,9 @@ def test_shown_model_solved_first_gives_the_one_pass_table(muscles, short_trial)
     stages = {}
     staged = run_isokinetic(muscles, trial, options, on_solved=stages.__setitem__)
     assert list(staged["planes"][:3]) == ["sagittal"] * 3  # the options' order kept
-    pd.testing.assert_frame_equal(staged.drop(columns="iterations"),
-                                  one_pass.drop(columns="iterations"),
+    assert staged["status"].equals(one_pass["status"])
+    pd.testing.assert_frame_equal(staged.drop(columns=RUN_TO_RUN),
+                                  one_pass.drop(columns=RUN_TO_RUN),
                                   check_exact=False, rtol=1e-9, atol=1e-9)
     shown = staged[staged["planes"] == "3d"].reset_index(drop=True)
     pd.testing.assert_frame_equal(stages["shown"], shown)
