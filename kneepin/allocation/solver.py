@@ -29,6 +29,7 @@ from dataclasses import replace
 import numpy as np
 import proxsuite
 
+from kneepin.allocation import kernels
 from kneepin.allocation.active_set import (
     CUBIC_HESSIAN_FLOOR,
     KKT_TOL,
@@ -181,7 +182,12 @@ class ProxSuiteSolver:
             out = highs_fallback(p, out)  # a degenerate LP ProxSuite could not finish
             path = "highs"
         if out.status == "solved" and out.polished:
-            self._active[key] = (out.x <= p.lb, out.x >= p.ub, out.x)
+            at_lb, at_ub = out.x <= p.lb, out.x >= p.ub
+            if p.cubic is None and not np.any(p.H) and (~(at_lb | at_ub)).sum() != p.A.shape[0]:
+                # a degenerate vertex has no square basis for the next sample's repair: an
+                # optimal one from the compiled dual simplex (the answer stays this one)
+                at_lb, at_ub = _optimal_basis(p, p.objective(out.x)) or (at_lb, at_ub)
+            self._active[key] = (at_lb, at_ub, out.x)
         return out, path
 
     def _solve_cubic(self, p: QPProblem) -> QPSolution:
@@ -218,3 +224,21 @@ class ProxSuiteSolver:
                 break
         ok = kkt_violation(p, x) < KKT_TOL
         return QPSolution(x, "solved" if ok else "max_iter", iterations, False)
+
+
+def _optimal_basis(p: QPProblem, optimum: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """The nonbasic variables at their lower and upper bounds of an optimal square basis of
+    an LP whose optimum is known (:func:`kernels.lp_from_basis` from a crash basis), or None
+    if the dual simplex does not reach one with that objective."""
+    A = np.ascontiguousarray(p.A)
+    basic = kernels.crash_basis(A)
+    if len(basic) != A.shape[0]:
+        return None
+    status, x, basic, at_ub = kernels.lp_from_basis(A, p.b, p.c, p.lb, p.ub, basic,
+                                                    np.zeros(len(p.c), bool), 4 * len(p.c),
+                                                    KKT_TOL)
+    if status != kernels.OPTIMAL or abs(p.c @ x - optimum) > 1e-9 * max(1.0, abs(optimum)):
+        return None
+    nonbasic = np.ones(len(x), bool)
+    nonbasic[basic] = False
+    return nonbasic & ~at_ub, nonbasic & at_ub
