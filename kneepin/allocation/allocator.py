@@ -46,15 +46,18 @@ def _as_vector(x) -> np.ndarray | None:
     compiled tick)."""
     if x is None:
         return _ZERO
-    flags = x.flags if type(x) is np.ndarray else None
-    if flags is None or x.dtype != np.float64 or not (flags.c_contiguous and flags.writeable):
-        try:
-            x = np.array(x, dtype=float)
-        except (TypeError, ValueError):
-            return None
+    if type(x) is np.ndarray and x.dtype is _FLOAT and x.shape == (3,):
+        flags = x.flags
+        if flags.c_contiguous and flags.writeable:
+            return x
+    try:
+        x = np.array(x, dtype=float)
+    except (TypeError, ValueError):
+        return None
     return x if x.shape == (3,) else None
 
 
+_FLOAT = np.dtype(np.float64)
 JOINTS = ("li1999", "contact")  # Li et al. 1999 (3d or sagittal), or ligaments + condyles
 RESIDUAL_RTOL = 1e-11  # tolerance on the equilibrium residual relative to the demand
 RESERVE_ROOM = 2.0  # reserve and shortfall bounds: this many times the largest demand [N m]

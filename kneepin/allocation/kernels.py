@@ -42,6 +42,19 @@ ROUND_OFF = 1e-12  # A x = b to this, relative to max(1, |b|)
 
 
 @njit(cache=True)
+def _matvec(A, x):
+    """A @ x by loops (numba's @ calls BLAS, whose call costs more than these sizes)."""
+    m, k = A.shape
+    out = np.zeros(m)
+    for r in range(m):
+        acc = 0.0
+        for j in range(k):
+            acc += A[r, j] * x[j]
+        out[r] = acc
+    return out
+
+
+@njit(cache=True)
 def _invert(B: np.ndarray, out: np.ndarray) -> bool:
     """out = B^-1 by Gauss-Jordan with partial pivoting; False if B is singular."""
     m = B.shape[0]
@@ -113,7 +126,7 @@ def lp_from_basis(A, b, c, lb, ub, basic, at_ub, max_pivots, kkt_tol):
                 B[r, s] = A[r, basic[s]]
         if not _invert(B, inverse):
             return SINGULAR, x, basic, at_ub
-        rhs = b - A @ x
+        rhs = b - _matvec(A, x)
         for r in range(m):
             acc = 0.0
             for s in range(m):
@@ -138,7 +151,7 @@ def lp_from_basis(A, b, c, lb, ub, basic, at_ub, max_pivots, kkt_tol):
                 x[j] = ub[j] if at_ub[j] else lb[j]
                 flipped = True
         if flipped:
-            rhs = b - A @ x
+            rhs = b - _matvec(A, x)
             for r in range(m):
                 acc = 0.0
                 for s in range(m):
@@ -157,7 +170,7 @@ def lp_from_basis(A, b, c, lb, ub, basic, at_ub, max_pivots, kkt_tol):
                 x[basic[r]] = x_basic[r]
             for j in range(k):
                 x[j] = min(max(x[j], lb[j]), ub[j])
-            residual = A @ x - b
+            residual = _matvec(A, x) - b
             if np.max(np.abs(residual)) > exact:
                 return INEXACT, x, basic, at_ub
             return OPTIMAL, x, basic, at_ub
@@ -238,7 +251,7 @@ def _solve_small(M, rhs):
     inverse = np.empty((m, m))
     out = np.full(m, np.nan)
     if _invert(M, inverse):
-        out = inverse @ rhs
+        out = _matvec(inverse, rhs)
     return out
 
 
@@ -273,7 +286,7 @@ def _newton(A, b, c, h, cubic, free, x, floor):
         low = max(floor, 1e-6 * hmax)
         for j in range(k):
             hess[j] = max(hess[j], low)
-        rhs = b - A @ x
+        rhs = b - _matvec(A, x)
         for p in range(m):
             for q in range(m):
                 acc = 0.0
@@ -360,7 +373,7 @@ def newton_on_active_set(A, b, c, h, cubic, lb, ub, at_lb, at_ub, start, floor, 
             continue
         for j in range(k):
             x[j] = min(max(x[j], lb[j]), ub[j])
-        residual = np.max(np.abs(A @ x - b))
+        residual = np.max(np.abs(_matvec(A, x) - b))
         if residual > ROUND_OFF * b_size:
             return INEXACT, x, at_lb, at_ub
         status, release = _certify(A, c, h, cubic, lb, ub, x, kkt_tol, bound_tol, b_size,

@@ -12,6 +12,8 @@ the statuses; both paths give the same numbers (tests/test_tick.py).
 
 from __future__ import annotations
 
+from functools import partial
+
 import numpy as np
 import pinocchio as pin
 
@@ -226,21 +228,27 @@ class FastTick:
 
     def _paths(self, q: np.ndarray, paths_out: np.ndarray):
         """The geometry's lazy path arrays: the kernel's (J4, J5) or the numpy geometry's."""
-        muscles = self.muscles
         if not self.hill:
-            return lambda: muscles.geometry(q)._path_arrays
-        lines = muscles.path_line_columns
-        n_lines = len(lines)
-        lengths, path_arms = paths_out[0], paths_out[1:]
+            return partial(_numpy_paths, self.muscles, q)
+        return partial(_kernel_paths, self.muscles, paths_out)
 
-        def paths() -> tuple[np.ndarray, ...]:
-            path_lengths = np.full(muscles.n_muscles, np.nan)
-            line_arms = np.full((3, muscles.n_muscles), np.nan)
-            path_lengths[lines] = lengths[:n_lines]
-            line_arms[:, lines] = path_arms[:, :n_lines]
-            return path_lengths, line_arms, lengths[n_lines:], path_arms[:, n_lines:]
 
-        return paths
+def _numpy_paths(muscles: MuscleSet, q: np.ndarray) -> tuple[np.ndarray, ...]:
+    """MuscleGeometry's path arrays from the numpy geometry."""
+    return muscles.geometry(q)._path_arrays
+
+
+def _kernel_paths(muscles: MuscleSet, paths_out: np.ndarray) -> tuple[np.ndarray, ...]:
+    """MuscleGeometry's path arrays (path_lengths, path_moment_arms: NaN for a tendon line;
+    head_lengths, head_moment_arms) from the kernel's (4, p) array: lengths, then -dL/dq."""
+    lines = muscles.path_line_columns
+    n_lines = len(lines)
+    lengths, path_arms = paths_out[0], paths_out[1:]
+    path_lengths = np.full(muscles.n_muscles, np.nan)
+    line_arms = np.full((3, muscles.n_muscles), np.nan)
+    path_lengths[lines] = lengths[:n_lines]
+    line_arms[:, lines] = path_arms[:, :n_lines]
+    return path_lengths, line_arms, lengths[n_lines:], path_arms[:, n_lines:]
 
 
 _NO_SPLINE = np.zeros((4, 1, 1))

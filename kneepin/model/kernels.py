@@ -174,7 +174,14 @@ def capacity(lengths, speeds, f0, l_opt, l_ts, thickness, v_max, to_lines):
         f_pe = max((math.exp(_KPE * (x - 1.0) / _E0) - 1.0) / (math.exp(_KPE) - 1.0), 0.0)
         active[u] = f0_along * math.exp(-((x - 1.0) ** 2) / _THELEN_GAMMA) * f_v
         passive[u] = f0_along * f_pe
-    return active @ to_lines, passive @ to_lines
+    n_lines = to_lines.shape[1]
+    line_active, line_passive = np.zeros(n_lines), np.zeros(n_lines)
+    for u in range(n_units):  # units to lines (numba's @ calls BLAS: slow on this size)
+        for i in range(n_lines):
+            if to_lines[u, i] != 0.0:
+                line_active[i] += active[u] * to_lines[u, i]
+                line_passive[i] += passive[u] * to_lines[u, i]
+    return line_active, line_passive
 
 
 
