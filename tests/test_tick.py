@@ -311,3 +311,34 @@ def test_the_active_set_newton_rejects_a_point_it_cannot_certify():
                                               at_lb, np.zeros(10, bool), np.full(10, 0.5),
                                               CUBIC_HESSIAN_FLOOR, KKT_TOL, BOUND_TOL, False, 0)
     assert status in (kernels.NOT_OPTIMAL, kernels.OUTSIDE)
+
+
+def test_a_changed_kernel_source_clears_every_kernels_cache(tmp_path):
+    """numba checks a cached kernel against its own file only: an edit of another kernel file
+    must remove the stale cache files of all of them (kneepin.compiled)."""
+    from kneepin import compiled
+
+    sources = (tmp_path / "a.py", tmp_path / "b.py")
+    for source in sources:
+        source.write_text("x = 1\n")
+    cache = tmp_path / "__pycache__"
+    cache.mkdir()
+
+    def cached_files() -> set[str]:
+        for stem in ("a", "b"):
+            (cache / f"{stem}.f-10.py311.nbi").touch()
+            (cache / f"{stem}.f-10.py311.1.nbc").touch()
+        return {p.name for p in cache.glob("*.nb?")}
+
+    assert cached_files() and compiled.clear_stale_cache(sources)  # no stamp yet: cleared
+    assert not list(cache.glob("*.nb?"))
+    assert cached_files() and not compiled.clear_stale_cache(sources)  # unchanged: kept
+    assert len(list(cache.glob("*.nb?"))) == 4
+    sources[1].write_text("x = 2\n")  # an edit of one source clears both
+    assert compiled.clear_stale_cache(sources)
+    assert not list(cache.glob("*.nb?"))
+    other = tmp_path / "__pycache__" / "unrelated.cpython-311.pyc"
+    other.touch()
+    sources[0].write_text("x = 3\n")
+    compiled.clear_stale_cache(sources)
+    assert other.exists()  # only the kernels' files go

@@ -26,6 +26,10 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from kneepin.compiled import ensure_consistent_cache
+
+ensure_consistent_cache()  # before numba reads any cached kernel
+
 # statuses of the kernels
 OPTIMAL = 0
 DUAL_INFEASIBLE = 1  # the basis's reduced costs have a wrong sign: not this basis

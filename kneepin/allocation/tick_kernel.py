@@ -29,7 +29,10 @@ import numpy as np
 from numba import njit
 
 from kneepin.allocation import kernels
+from kneepin.compiled import ensure_consistent_cache
 from kneepin.model import kernels as gk
+
+ensure_consistent_cache()  # before numba reads any cached kernel
 
 # criterion codes (kneepin.allocation.criteria's built-in criteria)
 J1, J2, J3, J4, J5 = 1, 2, 3, 4, 5

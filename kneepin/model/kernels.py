@@ -20,6 +20,10 @@ import math
 import numpy as np
 from numba import njit
 
+from kneepin.compiled import ensure_consistent_cache
+
+ensure_consistent_cache()  # before numba reads any cached kernel
+
 # kneepin.model.hill's constants (Thelen 2003 force-length, De Groote 2016 force-velocity)
 _THELEN_GAMMA = 0.45
 _KPE = 4.0
