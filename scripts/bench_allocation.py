@@ -487,28 +487,28 @@ def batched_runs(knee: KneeModel, samples: list[Sample], criterion: str,
     return out
 
 
-def scipy_runs(muscles: MuscleSet, samples: list[Sample], criterion: str, runs: int,
-               first: Record) -> list[float]:
-    """Median per-sample time [s] of scipy's solve alone in each run: the first from the
-    interleaved comparison (``first``), the others solving the same problems again."""
-    medians = [float(np.median(first.times_s))]
-    if runs > 1:
-        problems = []
-        for s in samples:
-            geometry = muscles.geometry(s.q)
-            wrench = knee_wrench(muscles.knee, s.q, s.v, s.a, s.loads)
-            problem = build_problem(muscles, geometry, wrench, criterion, v=s.v)
-            u0 = None if criterion in LP_CRITERIA else scipy_start(problem, muscles, geometry,
-                                                                   wrench, s.v)
-            problems.append((problem, scipy_problem(problem), u0))
-        for _ in range(runs - 1):
-            medians.append(float(np.median([time_scipy(criterion, *p)[0] for p in problems])))
-    return medians
+def scipy_problems(muscles: MuscleSet, samples: list[Sample], criterion: str) -> list[tuple]:
+    """The trial's problems in scipy's form (and the SLSQP start of J3, J5), built once."""
+    problems = []
+    for s in samples:
+        geometry = muscles.geometry(s.q)
+        wrench = knee_wrench(muscles.knee, s.q, s.v, s.a, s.loads)
+        problem = build_problem(muscles, geometry, wrench, criterion, v=s.v)
+        u0 = None if criterion in LP_CRITERIA else scipy_start(problem, muscles, geometry,
+                                                               wrench, s.v)
+        problems.append((problem, scipy_problem(problem), u0))
+    return problems
 
 
 def end_to_end(knee: KneeModel, muscles: MuscleSet, samples: list[Sample],
                criteria: list[str], runs: int, scipy_records: dict) -> dict:
-    """The per-tick, batched and scipy figures [us] by criterion (medians over runs)."""
+    """The per-tick, batched and scipy figures [us] by criterion (medians over runs).
+
+    The runs are rounds over every criterion (round 1: each criterion's ticks, batched solve
+    and scipy solves; then round 2, ...): on a shared machine a slow spell then costs one
+    run of several criteria, not every run of one. scipy's first run is the interleaved
+    comparison's.
+    """
     figures = {"per_tick_us": {}, "per_tick_p99_us": {}, "per_tick_cpu_p99_over_median": {},
                "batched_us": {}, "scipy_us": {}, "split_us": {}}
     # kneepin.solve takes a model: this one's muscle set is the benchmark's (--tendon-axial-arm)
@@ -518,17 +518,30 @@ def end_to_end(knee: KneeModel, muscles: MuscleSet, samples: list[Sample],
     for c in criteria:
         tick_runs(knee, samples[:20], c, 1, muscles)
         batched_runs(knee, samples[:20], c, 1)
+    problems = {c: scipy_problems(muscles, samples, c) for c in criteria} if runs > 1 else {}
+    ticks = {c: [] for c in criteria}
+    batched = {c: [] for c in criteria}
+    scipy = {c: [float(np.median(scipy_records[c].times_s))] for c in criteria}
+    for round_ in range(runs):
+        for c in criteria:
+            ticks[c] += tick_runs(knee, samples, c, 1, muscles)
+            batched[c] += batched_runs(knee, samples, c, 1)
+            if round_ > 0:
+                scipy[c].append(float(np.median([time_scipy(c, *p)[0] for p in problems[c]])))
     for c in criteria:
-        ticks = tick_runs(knee, samples, c, runs, muscles)
-        figures["per_tick_us"][c] = float(np.median([np.median(w) for w, _ in ticks]) * 1e6)
+        figures["per_tick_us"][c] = float(np.median([np.median(w) for w, _ in ticks[c]]) * 1e6)
         figures["per_tick_p99_us"][c] = float(np.median([np.percentile(w, 99)
-                                                          for w, _ in ticks]) * 1e6)
+                                                          for w, _ in ticks[c]]) * 1e6)
         figures["per_tick_cpu_p99_over_median"][c] = float(np.median(
-            [np.percentile(cpu, 99) / np.median(cpu) for _, cpu in ticks]))
-        figures["batched_us"][c] = float(np.median(batched_runs(knee, samples, c, runs)) * 1e6)
-        figures["scipy_us"][c] = float(np.median(
-            scipy_runs(muscles, samples, c, runs, scipy_records[c])) * 1e6)
-        figures["split_us"][c] = stage_split(knee, samples, c, muscles)
+            [np.percentile(cpu, 99) / np.median(cpu) for _, cpu in ticks[c]]))
+        figures["batched_us"][c] = float(np.median(batched[c]) * 1e6)
+        figures["scipy_us"][c] = float(np.median(scipy[c]) * 1e6)
+        split = stage_split(knee, samples, c, muscles)
+        # the timing stand-ins add their own cost to the tick: the Python part is the
+        # unwrapped tick's median less the other two stages
+        split["python"] = max(figures["per_tick_us"][c] - split["pinocchio"] - split["kernel"],
+                              0.0)
+        figures["split_us"][c] = split
     return figures
 
 
@@ -538,9 +551,9 @@ def end_to_end_tables(figures: dict, criteria: list[str], runs: int, n: int) -> 
     lines = [f"per tick: Allocator.step end to end (geometry + wrench + build + solve + "
              f"result), {n} samples, medians of {runs} runs [us]; ratio = scipy solve alone / "
              "kneepin tick; cpu_p99/med: the same spread in this thread's CPU time (without "
-             "the time the OS gave to other processes); pinocchio, kernel, python: the "
-             "compiled tick's stages (medians, one run); general: ticks the general path "
-             "solved [%]",
+             "the time the OS gave to other processes); pinocchio, kernel: the compiled tick's "
+             "stages (medians, one run), python: tick_med less the two; general: ticks the "
+             "general path solved [%]",
              f"{'crit':<5}{'tick_med':>9}{'tick_p99':>9}{'p99/med':>8}{'cpu_p99/med':>12}"
              f"{'scipy':>9}{'ratio':>8}{'vs_J1':>7}" + "".join(f"{s:>11}" for s in STAGES)
              + f"{'general':>9}"]

@@ -190,57 +190,58 @@ def capacity(lengths, speeds, f0, l_opt, l_ts, thickness, v_max, to_lines):
 
 
 @njit(cache=True)
-def _rodrigues(axis, angle):
-    """The rotation by ``angle`` [rad] about a unit axis, (3, 3)."""
+def _rodrigues(axis, angle, out):
+    """out = the rotation by ``angle`` [rad] about a unit axis, (3, 3)."""
     x, y, z = axis[0], axis[1], axis[2]
     s, c = math.sin(angle), math.cos(angle)
     t = 1.0 - c
-    return np.array([[c + t * x * x, t * x * y - s * z, t * x * z + s * y],
-                     [t * x * y + s * z, c + t * y * y, t * y * z - s * x],
-                     [t * x * z - s * y, t * y * z + s * x, c + t * z * z]])
+    out[0, 0], out[0, 1], out[0, 2] = c + t * x * x, t * x * y - s * z, t * x * z + s * y
+    out[1, 0], out[1, 1], out[1, 2] = t * x * y + s * z, c + t * y * y, t * y * z - s * x
+    out[2, 0], out[2, 1], out[2, 2] = t * x * z - s * y, t * y * z + s * x, c + t * z * z
 
 
 @njit(cache=True)
-def _mat3(a, b):
-    """a @ b for 3x3 matrices (numba's @ calls BLAS, slow on this size)."""
-    out = np.empty((3, 3))
+def _mat3(a, b, out):
+    """out = a @ b for 3x3 matrices (numba's @ calls BLAS, slow on this size); out may not
+    be a or b."""
     for i in range(3):
         for j in range(3):
             out[i, j] = a[i, 0] * b[0, j] + a[i, 1] * b[1, j] + a[i, 2] * b[2, j]
-    return out
-
-
-@njit(cache=True)
-def _vec3(a, x):
-    """a @ x for a 3x3 matrix and a 3-vector."""
-    return np.array([a[0, 0] * x[0] + a[0, 1] * x[1] + a[0, 2] * x[2],
-                     a[1, 0] * x[0] + a[1, 1] * x[1] + a[1, 2] * x[2],
-                     a[2, 0] * x[0] + a[2, 1] * x[1] + a[2, 2] * x[2]])
 
 
 @njit(cache=True)
 def chain_batch(q, rotations, translations, axes, frame_rotation, frame_translation):
     """:meth:`kneepin.model.chain.RevoluteChain.tibia`: q (N, 3) -> the tibia frame's
     rotation (N, 3, 3) and origin (N, 3) in the pelvis frame, and the joint axes as rows in
-    the tibia frame (N, 3, 3)."""
+    the tibia frame (N, 3, 3). M_j = M_{j-1} * placement_j * Rot(axis_j, q_j)."""
     n, joints = q.shape[0], len(translations)
     rotation_out = np.empty((n, 3, 3))
     origin_out = np.empty((n, 3))
     axes_out = np.empty((n, joints, 3))
     world_axes = np.empty((joints, 3))
+    rotation, placed, turn = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3))
+    origin = np.empty(3)
     for i in range(n):
-        rotation = np.eye(3)
-        origin = np.zeros(3)
+        rotation[:] = 0.0
+        rotation[0, 0] = rotation[1, 1] = rotation[2, 2] = 1.0
+        origin[:] = 0.0
         for k in range(joints):
-            origin = origin + _vec3(rotation, translations[k])
-            rotation = _mat3(rotation, rotations[k])
-            world_axes[k] = _vec3(rotation, axes[k])
-            rotation = _mat3(rotation, _rodrigues(axes[k], q[i, k]))
-        origin_out[i] = origin + _vec3(rotation, frame_translation)
-        rotation = _mat3(rotation, frame_rotation)
-        rotation_out[i] = rotation
+            for a in range(3):
+                origin[a] += rotation[a, 0] * translations[k, 0] \
+                    + rotation[a, 1] * translations[k, 1] + rotation[a, 2] * translations[k, 2]
+            _mat3(rotation, rotations[k], placed)
+            for a in range(3):  # the axis turns with its own joint: fixed
+                world_axes[k, a] = placed[a, 0] * axes[k, 0] + placed[a, 1] * axes[k, 1] \
+                    + placed[a, 2] * axes[k, 2]
+            _rodrigues(axes[k], q[i, k], turn)
+            _mat3(placed, turn, rotation)
+        for a in range(3):
+            origin_out[i, a] = origin[a] + rotation[a, 0] * frame_translation[0] \
+                + rotation[a, 1] * frame_translation[1] + rotation[a, 2] * frame_translation[2]
+        _mat3(rotation, frame_rotation, rotation_out[i])
         for k in range(joints):  # rows: R' w_k
             for j in range(3):
-                axes_out[i, k, j] = world_axes[k, 0] * rotation[0, j] \
-                    + world_axes[k, 1] * rotation[1, j] + world_axes[k, 2] * rotation[2, j]
+                axes_out[i, k, j] = world_axes[k, 0] * rotation_out[i, 0, j] \
+                    + world_axes[k, 1] * rotation_out[i, 1, j] \
+                    + world_axes[k, 2] * rotation_out[i, 2, j]
     return rotation_out, origin_out, axes_out
