@@ -15,7 +15,8 @@ from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parent
 KERNEL_SOURCES = (PACKAGE / "allocation" / "kernels.py", PACKAGE / "allocation" / "tick_kernel.py",
-                  PACKAGE / "model" / "kernels.py")
+                  PACKAGE / "model" / "kernels.py",
+                  PACKAGE / "model" / "hill.py")  # its constants are compiled in
 STAMP_NAME = "kneepin-kernels.sha256"
 
 _checked = False
@@ -37,7 +38,7 @@ def clear_stale_cache(sources: tuple[Path, ...] = KERNEL_SOURCES) -> bool:
     digest = sources_digest(sources)
     removed = False
     for source in sources:
-        cache = source.parent / "__pycache__"
+        cache = source.parent / "__pycache__"  # (hill.py has no cache files: only stamped)
         stamp = cache / f"{source.stem}.{STAMP_NAME}"
         try:
             if stamp.exists() and stamp.read_text() == digest:

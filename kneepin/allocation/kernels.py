@@ -91,6 +91,18 @@ def _invert(B: np.ndarray, out: np.ndarray) -> bool:
 
 
 @njit(cache=True)
+def _basic_values(inverse, A, b, x, x_basic):
+    """x_basic = B^-1 (b - A x) (x holds the nonbasic values, zeros at the basic ones)."""
+    rhs = b - _matvec(A, x)
+    m = len(x_basic)
+    for r in range(m):
+        acc = 0.0
+        for s in range(m):
+            acc += inverse[r, s] * rhs[s]
+        x_basic[r] = acc
+
+
+@njit(cache=True)
 def lp_from_basis(A, b, c, lb, ub, basic, at_ub, max_pivots, kkt_tol):
     """The optimal vertex of ``min c'x, A x = b, lb <= x <= ub`` from a basis: the bounded
     dual simplex, after moving the nonbasic variables to the bounds their reduced costs
@@ -130,12 +142,7 @@ def lp_from_basis(A, b, c, lb, ub, basic, at_ub, max_pivots, kkt_tol):
                 B[r, s] = A[r, basic[s]]
         if not _invert(B, inverse):
             return SINGULAR, x, basic, at_ub
-        rhs = b - _matvec(A, x)
-        for r in range(m):
-            acc = 0.0
-            for s in range(m):
-                acc += inverse[r, s] * rhs[s]
-            x_basic[r] = acc
+        _basic_values(inverse, A, b, x, x_basic)
         for s in range(m):
             acc = 0.0
             for r in range(m):
@@ -155,12 +162,7 @@ def lp_from_basis(A, b, c, lb, ub, basic, at_ub, max_pivots, kkt_tol):
                 x[j] = ub[j] if at_ub[j] else lb[j]
                 flipped = True
         if flipped:
-            rhs = b - _matvec(A, x)
-            for r in range(m):
-                acc = 0.0
-                for s in range(m):
-                    acc += inverse[r, s] * rhs[s]
-                x_basic[r] = acc
+            _basic_values(inverse, A, b, x, x_basic)
         # leaving: the most violated basic variable
         leave, worst, increase = -1, 0.0, False
         for r in range(m):

@@ -21,18 +21,9 @@ import numpy as np
 from numba import njit
 
 from kneepin.compiled import ensure_consistent_cache
+from kneepin.model.hill import _D1, _D2, _D3, _D4, _E0, _KPE, _THELEN_GAMMA  # compile-time
 
 ensure_consistent_cache()  # before numba reads any cached kernel
-
-# kneepin.model.hill's constants (Thelen 2003 force-length, De Groote 2016 force-velocity)
-_THELEN_GAMMA = 0.45
-_KPE = 4.0
-_E0 = 0.6
-_D1 = -0.3211346127989808
-_D2 = -8.149
-_D3 = -0.374
-_D4 = 0.8825327733249912
-
 
 @njit(cache=True)
 def spline(breaks, coefficients, t, derivative):
