@@ -122,11 +122,16 @@ def _lp_vertex(p: QPProblem, at_ub: np.ndarray,
     status, x, basic, at_ub = kernels.lp_from_basis(p.A, p.b, p.c, p.lb, p.ub,
                                                     np.flatnonzero(free), at_ub,
                                                     DUAL_SIMPLEX_PIVOTS, KKT_TOL)
-    if status != kernels.OPTIMAL:
-        return None
-    nonbasic = np.ones(len(x), bool)
+    return (*basis_bounds(basic, at_ub), x) if status == kernels.OPTIMAL else None
+
+
+def basis_bounds(basic: np.ndarray, at_ub: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A basis as the active set the solvers keep: the nonbasic variables at their lower
+    and at their upper bound, (k,) bool each (basic: its columns; at_ub: the nonbasic
+    variables at their upper bound)."""
+    nonbasic = np.ones(len(at_ub), bool)
     nonbasic[basic] = False
-    return nonbasic & ~at_ub, nonbasic & at_ub, x
+    return nonbasic & ~at_ub, nonbasic & at_ub
 
 
 def _fixed_set_solve(p: QPProblem, x: np.ndarray, at_lb: np.ndarray, at_ub: np.ndarray,

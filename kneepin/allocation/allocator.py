@@ -23,6 +23,7 @@ from kneepin.allocation.problem import (
     FEASIBILITY_TOL_NM,
     PLANES,
     RESERVE_BOUND_NM,
+    RESIDUAL_RTOL,
     AllocationProblem,
     build_problem,
     check_max_stress,
@@ -38,6 +39,7 @@ from kneepin.model.knee import KneeModel, check_vector
 from kneepin.model.muscles import DEFAULT_MAX_STRESS_PA, MuscleSet
 
 _ZERO = np.zeros(3)
+_FLOAT = np.dtype(np.float64)
 
 
 def _as_vector(x) -> np.ndarray | None:
@@ -57,9 +59,7 @@ def _as_vector(x) -> np.ndarray | None:
     return x if x.shape == (3,) else None
 
 
-_FLOAT = np.dtype(np.float64)
 JOINTS = ("li1999", "contact")  # Li et al. 1999 (3d or sagittal), or ligaments + condyles
-RESIDUAL_RTOL = 1e-11  # tolerance on the equilibrium residual relative to the demand
 RESERVE_ROOM = 2.0  # reserve and shortfall bounds: this many times the largest demand [N m]
 
 

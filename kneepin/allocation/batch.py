@@ -21,13 +21,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from kneepin.allocation.allocator import RESERVE_ROOM, RESIDUAL_RTOL, solve_problem
+from kneepin.allocation.allocator import RESERVE_ROOM, solve_problem
 from kneepin.allocation.criteria import Criterion, ObjectiveTerms
 from kneepin.allocation.problem import (
     FEASIBILITY_TOL_NM,
     PLANES,
     RESERVE_BOUND_NM,
     RESERVE_WEIGHT,
+    RESIDUAL_RTOL,
     build_problem,
 )
 from kneepin.allocation.results import AllocationResult

@@ -36,6 +36,7 @@ PLANES = {"3d": (0, 1, 2), "sagittal": (0,), "contact": (0, 1, 2)}
 RESERVE_WEIGHT = 1e3  # cost per N m of reserve torque, vs muscle costs of order 1 in total
 RESERVE_BOUND_NM = 1e4
 FEASIBILITY_TOL_NM = 1e-6
+RESIDUAL_RTOL = 1e-11  # tolerance on the equilibrium residual relative to the demand
 
 
 @dataclass(frozen=True)

@@ -25,6 +25,7 @@ from kneepin.allocation.active_set import (
     CUBIC_HESSIAN_FLOOR,
     DUAL_SIMPLEX_PIVOTS,
     KKT_TOL,
+    basis_bounds,
 )
 from kneepin.allocation.qp import QPProblem
 from kneepin.allocation.solver import ProxSuiteSolver
@@ -83,9 +84,7 @@ def solve_all(p: Problems, solver: ProxSuiteSolver,
     if lp and n_samples:  # the first sample from a crash basis (then the solver if need be)
         basic = kernels.crash_basis(np.ascontiguousarray(p.A[0]))
         if len(basic) == m_eq:
-            at_lb = np.ones(k, bool)
-            at_lb[basic] = False
-            seen.append((at_lb, np.zeros(k, bool), np.zeros(k)))
+            seen.append((*basis_bounds(basic, np.zeros(k, bool)), np.zeros(k)))
     i = 0
     while i < n_samples:
         if seen and sweep is not None:  # the latest active set, on as many samples as it solves
@@ -147,9 +146,7 @@ def _lp_sweep(p: Problems, first: int, active: tuple[np.ndarray, ...], x: np.nda
     end, basic, at_ub = kernels.lp_sweep(c(p.A), c(p.b), c(p.c), p.lb, p.ub,
                                          np.flatnonzero(~(at_lb | at_ub)), at_ub, first,
                                          DUAL_SIMPLEX_PIVOTS, KKT_TOL, x)
-    nonbasic = np.ones(p.A.shape[2], bool)
-    nonbasic[basic] = False
-    return end, (nonbasic & ~at_ub, nonbasic & at_ub, x[end - 1] if end > first else last)
+    return end, (*basis_bounds(basic, at_ub), x[end - 1] if end > first else last)
 
 
 def _newton_sweep(p: Problems, first: int, active: tuple[np.ndarray, ...], x: np.ndarray,

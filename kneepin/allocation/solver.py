@@ -34,6 +34,7 @@ from kneepin.allocation.active_set import (
     CUBIC_HESSIAN_FLOOR,
     KKT_TOL,
     active_set_solve,
+    basis_bounds,
     kkt_violation,
     polish,
 )
@@ -239,6 +240,4 @@ def _optimal_basis(p: QPProblem, optimum: float) -> tuple[np.ndarray, np.ndarray
                                                     KKT_TOL)
     if status != kernels.OPTIMAL or abs(p.c @ x - optimum) > 1e-9 * max(1.0, abs(optimum)):
         return None
-    nonbasic = np.ones(len(x), bool)
-    nonbasic[basic] = False
-    return nonbasic & ~at_ub, nonbasic & at_ub
+    return basis_bounds(basic, at_ub)

@@ -27,16 +27,21 @@ from kneepin.allocation.active_set import (
     kkt_violation,
 )
 from kneepin.allocation.criteria import CRITERIA, Criterion
-from kneepin.allocation.problem import FEASIBILITY_TOL_NM, PLANES, AllocationProblem
+from kneepin.allocation.problem import (
+    FEASIBILITY_TOL_NM,
+    PLANES,
+    RESIDUAL_RTOL,
+    AllocationProblem,
+)
 from kneepin.allocation.qp import QPProblem
 from kneepin.allocation.results import AllocationResult
 from kneepin.dynamics import ExternalLoad, KneeWrench
-from kneepin.model.geometry import MuscleGeometry
+from kneepin.model.geometry import MuscleGeometry, line_path_arrays
+from kneepin.model.hill import thelen_active_force_length
 from kneepin.model.muscles import MuscleSet
 
 CRITERION_CODES = {"J1": tick_kernel.J1, "J2": tick_kernel.J2, "J3": tick_kernel.J3,
                    "J4": tick_kernel.J4, "J5": tick_kernel.J5}
-RESIDUAL_RTOL = 1e-11  # kneepin.allocation.allocator's
 
 
 def supported(muscles: MuscleSet, criterion: Criterion, planes: str, reserves: bool) -> bool:
@@ -52,7 +57,7 @@ def supported(muscles: MuscleSet, criterion: Criterion, planes: str, reserves: b
     table = muscles.path_table
     return (frame.placement.isIdentity() and frame.parentJoint == knee.joint_ids[2]
             and (len(table.moving) == 0 or table._stacked is not None)
-            and muscles.capacity().active_fl.__name__ == "thelen_active_force_length")
+            and muscles.capacity().active_fl is thelen_active_force_length)
 
 
 INSTANCE_CLASSES = (KneeWrench, MuscleGeometry, QPProblem, AllocationProblem, AllocationResult)
@@ -128,6 +133,7 @@ class FastTick:
                 and muscles._tendon_axial_arm is sources[3] \
                 and muscles.__dict__.get("tendon_points_in_tibia") is sources[4]:
             return self._cached
+        tendon_points = np.ascontiguousarray(muscles.tendon_points_in_tibia.T)  # (cached)
         sources = (table, table.positions, muscles.capacity(), muscles._tendon_axial_arm,
                    muscles.__dict__.get("tendon_points_in_tibia"))
         capacity = sources[2]
@@ -140,15 +146,14 @@ class FastTick:
              moving.breaks if moving is not None else empty,
              moving.coefficients if moving is not None else _NO_SPLINE),
             (muscles.path_line_columns, muscles.tendon_line_columns,
-             np.ascontiguousarray(muscles.tendon_points_in_tibia.T),
-             tendon.breaks if tendon is not None else empty,
+             tendon_points, tendon.breaks if tendon is not None else empty,
              tendon.coefficients if tendon is not None else _NO_SPLINE,
              arm is not None, arm.breaks if arm is not None else empty,
              arm.coefficients if arm is not None else _NO_SPLINE,
              capacity.f0, capacity.l_opt, capacity.l_ts, capacity.thickness, capacity.v_max,
              capacity.to_lines, muscles.max_isometric_force_n().copy(),
              self.code, len(self.rows), self.max_force_n, self.pcsa_m2))
-        self._sources = (*sources[:4], muscles.__dict__.get("tendon_points_in_tibia"))
+        self._sources = sources
         return self._cached
 
     def step(self, q: np.ndarray, v: np.ndarray, a: np.ndarray,
@@ -239,16 +244,8 @@ def _numpy_paths(muscles: MuscleSet, q: np.ndarray) -> tuple[np.ndarray, ...]:
 
 
 def _kernel_paths(muscles: MuscleSet, paths_out: np.ndarray) -> tuple[np.ndarray, ...]:
-    """MuscleGeometry's path arrays (path_lengths, path_moment_arms: NaN for a tendon line;
-    head_lengths, head_moment_arms) from the kernel's (4, p) array: lengths, then -dL/dq."""
-    lines = muscles.path_line_columns
-    n_lines = len(lines)
-    lengths, path_arms = paths_out[0], paths_out[1:]
-    path_lengths = np.full(muscles.n_muscles, np.nan)
-    line_arms = np.full((3, muscles.n_muscles), np.nan)
-    path_lengths[lines] = lengths[:n_lines]
-    line_arms[:, lines] = path_arms[:, :n_lines]
-    return path_lengths, line_arms, lengths[n_lines:], path_arms[:, n_lines:]
+    """MuscleGeometry's path arrays from the kernel's (4, p) array: lengths, then -dL/dq."""
+    return line_path_arrays(muscles, paths_out[0], paths_out[1:])
 
 
 _NO_SPLINE = np.zeros((4, 1, 1))

@@ -57,6 +57,9 @@ class RevoluteChain:
         frame = model.frames[knee.tibia_frame_id].placement
         self.frame_rotation = frame.rotation.copy()
         self.frame_translation = frame.translation.copy()
+        self._stacked_rotations = np.array(self.rotations)  # the compiled loop's (k, 3, 3)
+        self._stacked_translations = np.array(self.translations)
+        self._stacked_axes = np.array(self.axes)
 
     def tibia(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Tibia frame placement and joint axes at N configurations.
@@ -70,6 +73,6 @@ class RevoluteChain:
         """
         from kneepin.model.kernels import chain_batch
 
-        return chain_batch(np.ascontiguousarray(q, float), np.array(self.rotations),
-                           np.array(self.translations), np.array(self.axes),
+        return chain_batch(np.ascontiguousarray(q, float), self._stacked_rotations,
+                           self._stacked_translations, self._stacked_axes,
                            self.frame_rotation, self.frame_translation)

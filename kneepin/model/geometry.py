@@ -31,7 +31,7 @@ import numpy as np
 import pinocchio as pin
 
 from kneepin.exceptions import InputError
-from kneepin.model.path_table import PathSamples, cross
+from kneepin.model.path_table import cross
 
 if TYPE_CHECKING:
     from kneepin.model.muscles import MuscleSet
@@ -200,13 +200,7 @@ def muscle_geometry(muscles: MuscleSet, q: np.ndarray) -> MuscleGeometry:
     moments = cross(points, directions).T
 
     def paths() -> tuple[np.ndarray, ...]:
-        lengths, arms = table.paths_one(samples, axes)
-        n_lines = len(lines)
-        path_lengths = np.full(muscles.n_muscles, np.nan)
-        path_arms = np.full((3, muscles.n_muscles), np.nan)
-        path_lengths[lines] = lengths[:n_lines]
-        path_arms[:, lines] = arms[:, :n_lines]
-        return path_lengths, path_arms, lengths[n_lines:], arms[:, n_lines:]
+        return line_path_arrays(muscles, *table.paths_one(samples, axes))
 
     return MuscleGeometry(q, points.T, directions.T, moments, axes, axes @ moments, paths)
 
@@ -265,19 +259,23 @@ def _geometry(muscles: MuscleSet, q: np.ndarray, rotation: np.ndarray, centre: n
                                                         beta, arm)
     moments = cross(points.transpose(0, 2, 1), directions.transpose(0, 2, 1)).transpose(0, 2, 1)
     return GeometryBatch(q, points, directions, moments, axes, np.matmul(axes, moments),
-                         lambda: _path_arrays(muscles, samples, axes), rotation)
+                         lambda: line_path_arrays(muscles,
+                                                  *muscles.path_table.paths(samples, axes)),
+                         rotation)
 
 
-def _path_arrays(muscles: MuscleSet, samples: PathSamples,
-                 axes: np.ndarray) -> tuple[np.ndarray, ...]:
-    """(path_lengths (N, n), path_moment_arms (N, 3, n), head_lengths, head_moment_arms)."""
-    lengths, arms = muscles.path_table.paths(samples, axes)
-    n, lines, n_lines = len(lengths), muscles.path_line_columns, len(muscles.path_line_columns)
-    path_lengths = np.full((n, muscles.n_muscles), np.nan)
-    path_arms = np.full((n, 3, muscles.n_muscles), np.nan)
-    path_lengths[:, lines] = lengths[:, :n_lines]
-    path_arms[:, :, lines] = arms[:, :, :n_lines]
-    return path_lengths, path_arms, lengths[:, n_lines:], arms[:, :, n_lines:]
+def line_path_arrays(muscles: MuscleSet, lengths: np.ndarray,
+                     arms: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The path table's lengths (..., p) and -dL/dq (..., 3, p) (path lines, then heads)
+    as :class:`MuscleGeometry`'s path arrays: (path_lengths (..., n), path_moment_arms
+    (..., 3, n), NaN for a tendon line; head_lengths, head_moment_arms), with or without a
+    leading sample axis."""
+    lines, n_lines = muscles.path_line_columns, len(muscles.path_line_columns)
+    path_lengths = np.full((*lengths.shape[:-1], muscles.n_muscles), np.nan)
+    path_arms = np.full((*arms.shape[:-1], muscles.n_muscles), np.nan)
+    path_lengths[..., lines] = lengths[..., :n_lines]
+    path_arms[..., lines] = arms[..., :n_lines]
+    return path_lengths, path_arms, lengths[..., n_lines:], arms[..., n_lines:]
 
 
 def path_points(muscles: MuscleSet, q: np.ndarray) -> dict[str, np.ndarray]:

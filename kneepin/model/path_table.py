@@ -296,12 +296,12 @@ class PathTable:
         """
         from kneepin.model.kernels import paths_batch
 
-        n = len(s.flexion_rad)
-        lengths = np.empty((n, len(self.names)))
-        arms = np.empty((n, 3, len(self.names)))
         stacked = self._stacked
         if len(self.moving) and stacked is None:
             return self._paths_numpy(s, axes_in_tibia)
+        n = len(s.flexion_rad)
+        lengths = np.empty((n, len(self.names)))
+        arms = np.empty((n, 3, len(self.names)))
         breaks = stacked.breaks if stacked is not None else np.zeros(1)
         coefficients = stacked.coefficients if stacked is not None else np.zeros((4, 1, 1))
         axes = np.ascontiguousarray(axes_in_tibia)
@@ -339,27 +339,10 @@ class PathTable:
 
     def paths_one(self, s: PathSamples, axes_in_tibia: np.ndarray,
                   ) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`paths` of a batch of one sample (from :meth:`crossing_one`), with less
-        numpy overhead: lengths (n_paths,) [m] and -dL/dq (3, n_paths) [m]."""
-        (_, pat), = s.groups
-        x = s.points[0]
-        x_start, x_end = x[pat.start], x[pat.end]
-        vec = x_end - x_start
-        seg_length = np.sqrt(np.einsum("ij,ij->i", vec, vec))
-        u = vec / seg_length[:, None]
-        lever = x_end * pat.end_distal[:, None] - x_start * pat.start_distal[:, None]
-        moment = np.add.reduceat(cross(lever, u), pat.first)  # (p, 3)
-        d_length = axes_in_tibia @ moment.T
-        if len(self.moving):
-            flexion = float(s.flexion_rad[0])
-            d = np.zeros_like(x)
-            if self._stacked is not None:
-                d[self.moving] = self._stacked.at(flexion, 1).reshape(-1, 3)
-            else:
-                d[self.moving] = [c.at(flexion, 1) for _, c in self._splines]
-            along = np.einsum("ij,ij->i", u, d[pat.end] - d[pat.start])
-            d_length[0] += np.add.reduceat(along, pat.first)
-        return np.add.reduceat(seg_length, pat.first), -d_length
+        """:meth:`paths` of a batch of one sample (from :meth:`crossing_one`): lengths
+        (n_paths,) [m] and -dL/dq (3, n_paths) [m]."""
+        lengths, arms = self.paths(s, axes_in_tibia[None])
+        return lengths[0], arms[0]
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
