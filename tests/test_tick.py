@@ -342,3 +342,30 @@ def test_a_changed_kernel_source_clears_every_kernels_cache(tmp_path):
     sources[0].write_text("x = 3\n")
     compiled.clear_stale_cache(sources)
     assert other.exists()  # only the kernels' files go
+
+
+def test_a_polished_lp_vertex_above_the_optimum_is_replaced_by_the_certified_one():
+    """The polish accepts a vertex a little above the optimum (and ProxSuite does not always
+    stop at the same point); the solver's dual-simplex check returns HiGHS's optimum."""
+    from kneepin.allocation.qp import QPProblem, QPSolution
+    from kneepin.allocation.solver import _certified_vertex
+
+    rng = np.random.default_rng(2)
+    A, b, c, lb, ub = _random_lp(rng)
+    reference = linprog(c, A_eq=A, b_eq=b, bounds=list(zip(lb, ub)), method="highs")
+    p = QPProblem(H=np.zeros((12, 12)), c=c, A=A, b=b, lb=lb, ub=ub)
+    worse = None
+    for basic in (rng.choice(12, 3, replace=False) for _ in range(200)):  # a feasible vertex
+        x = np.zeros(12)
+        x[basic] = np.linalg.solve(A[:, basic], b)
+        if np.all(x >= 0) and np.all(x <= 1) and c @ x > reference.fun * (1 + 1e-6):
+            worse = x
+            break
+    assert worse is not None
+    at_lb, at_ub = worse <= 0.0, worse >= 1.0
+    _, _, out = _certified_vertex(p, at_lb, at_ub, QPSolution(worse, "solved", 0, True))
+    assert c @ out.x == pytest.approx(reference.fun, rel=1e-9)
+    np.testing.assert_allclose(A @ out.x, b, atol=1e-11)
+    # at the optimum already: the answer is kept as it is
+    _, _, same = _certified_vertex(p, out.x <= 0.0, out.x >= 1.0, out)
+    assert same is out

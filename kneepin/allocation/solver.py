@@ -184,10 +184,8 @@ class ProxSuiteSolver:
             path = "highs"
         if out.status == "solved" and out.polished:
             at_lb, at_ub = out.x <= p.lb, out.x >= p.ub
-            if p.cubic is None and not np.any(p.H) and (~(at_lb | at_ub)).sum() != p.A.shape[0]:
-                # a degenerate vertex has no square basis for the next sample's repair: an
-                # optimal one from the compiled dual simplex (the answer stays this one)
-                at_lb, at_ub = _optimal_basis(p, p.objective(out.x)) or (at_lb, at_ub)
+            if p.cubic is None and not np.any(p.H):
+                at_lb, at_ub, out = _certified_vertex(p, at_lb, at_ub, out)
             self._active[key] = (at_lb, at_ub, out.x)
         return out, path
 
@@ -227,17 +225,26 @@ class ProxSuiteSolver:
         return QPSolution(x, "solved" if ok else "max_iter", iterations, False)
 
 
-def _optimal_basis(p: QPProblem, optimum: float) -> tuple[np.ndarray, np.ndarray] | None:
-    """The nonbasic variables at their lower and upper bounds of an optimal square basis of
-    an LP whose optimum is known (:func:`kernels.lp_from_basis` from a crash basis), or None
-    if the dual simplex does not reach one with that objective."""
+def _certified_vertex(p: QPProblem, at_lb: np.ndarray, at_ub: np.ndarray,
+                      out: QPSolution) -> tuple[np.ndarray, np.ndarray, QPSolution]:
+    """An LP's polished answer checked by the compiled dual simplex
+    (:func:`kernels.lp_from_basis`), from the answer's basis (or, at a degenerate vertex that
+    has no square one, from a crash basis): an optimal basis, primal and dual feasible, for
+    the next sample's repair, and its vertex in place of the answer if that is lower (the
+    polish accepts a vertex up to OBJECTIVE_TOL above the one it started from, and ProxSuite
+    does not always stop at the same point: a vertex 3e-9 above the optimum was seen).
+    Returns the bounds to keep and the solution (the answer's if the dual simplex does not
+    finish)."""
     A = np.ascontiguousarray(p.A)
-    basic = kernels.crash_basis(A)
+    free = ~(at_lb | at_ub)
+    basic = np.flatnonzero(free) if free.sum() == A.shape[0] else kernels.crash_basis(A)
     if len(basic) != A.shape[0]:
-        return None
-    status, x, basic, at_ub = kernels.lp_from_basis(A, p.b, p.c, p.lb, p.ub, basic,
-                                                    np.zeros(len(p.c), bool), 4 * len(p.c),
-                                                    KKT_TOL)
-    if status != kernels.OPTIMAL or abs(p.c @ x - optimum) > 1e-9 * max(1.0, abs(optimum)):
-        return None
-    return basis_bounds(basic, at_ub)
+        return at_lb, at_ub, out
+    status, x, basic, upper = kernels.lp_from_basis(A, p.b, p.c, p.lb, p.ub, basic,
+                                                    at_ub & ~free, 4 * len(p.c), KKT_TOL)
+    if status != kernels.OPTIMAL:
+        return at_lb, at_ub, out
+    value = p.objective(out.x)
+    if p.objective(x) < value - 1e-12 * max(1.0, abs(value)):
+        out = replace(out, x=x, objective=p.objective(x))
+    return (*basis_bounds(basic, upper), out)
